@@ -21,7 +21,7 @@ import numpy as np
 from .errors import ConfigError, NonFiniteError, ShapeError
 from .gaussian import mahalanobis_squared
 
-__all__ = ["Gate", "EuclideanGate", "MahalanobisGate", "chi2_threshold", "sidak_alpha", "accept_jointly", "make_gate"]
+__all__ = ["Gate", "EuclideanGate", "MahalanobisGate", "chi2_threshold", "chi2_thresholds", "sidak_alpha", "accept_jointly", "make_gate"]
 
 
 @functools.lru_cache(maxsize=256)
@@ -213,7 +213,10 @@ class MahalanobisGate:
 
     def __post_init__(self) -> None:
         _require_numbers(self, "alpha", "model_sigma")
-        chi2_threshold(self.alpha, 1)  # validates alpha
+        # Checked here rather than by chi2_threshold, which would import scipy
+        # when a default gate is built at import time.
+        if not (0.0 < self.alpha < 1.0):
+            raise ConfigError(f"MahalanobisGate.alpha must be in (0, 1), got {self.alpha!r}")
         if not (np.isfinite(self.model_sigma) and self.model_sigma >= 0):
             raise ConfigError(f"MahalanobisGate.model_sigma must be finite and >= 0, got {self.model_sigma!r}")
         if not self.needs_variance:
@@ -244,6 +247,33 @@ class MahalanobisGate:
         """Per-residual acceptance at the family-wise level (see ``familywise``)."""
         d2 = self.squared_distance(residual, variance, dof)
         return d2 <= _family_threshold(self.alpha, self.familywise, int(d2.size), dof)
+
+
+_CHI2_TABLES: dict[float, np.ndarray] = {}
+
+
+def chi2_thresholds(alpha: float, dof: Any) -> np.ndarray:
+    """:func:`chi2_threshold` for an array of degrees of freedom at once.
+
+    Kept in a table per ``alpha`` that grows by doubling, so that a log of
+    scans costs a handful of quantile evaluations instead of one per group.
+    """
+    k = np.asarray(dof, dtype=np.intp)
+    if k.size == 0:
+        return np.zeros(k.shape)
+    if k.min() < 1:
+        raise ConfigError(f"dof must be positive integers, got {int(k.min())}")
+    chi2_threshold(alpha, 1)  # validates alpha
+    table = _CHI2_TABLES.get(alpha)
+    need = int(k.max())
+    if table is None or table.size <= need:
+        from scipy.stats import chi2
+
+        size = max(64, 1 << need.bit_length())
+        table = np.concatenate(([np.nan], chi2.ppf(1.0 - alpha, np.arange(1, size + 1))))
+        table.flags.writeable = False
+        _CHI2_TABLES[alpha] = table
+    return table.take(k)
 
 
 @functools.lru_cache(maxsize=4096)
