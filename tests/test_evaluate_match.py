@@ -208,3 +208,36 @@ def test_endpoint_error_and_length_recovered():
     assert both.length_recovered == pytest.approx(1.0) and both.endpoint_error == pytest.approx(0.0, abs=1e-12)
     missed = truth_metrics([], truths)
     assert missed.length_recovered == 0.0 and np.isnan(missed.endpoint_error)
+
+
+def test_a_segment_across_two_pieces_of_a_wall_detects_both():
+    # A chair leg cuts the wall x = 2 at y = 0 into two eligible truths; one
+    # segment recovers both, though it matches only the one it overlaps most.
+    truths = [wall_x(2.0, -1.0, -0.01, n=30), wall_x(2.0, 0.01, 0.9, first=30, n=30)]
+    seg = seg_x(2.0, -1.0, 0.9)
+    m = match_segments([seg], truths)
+    assert m.truth_of[0] == 0 and m.fragments.tolist() == [1, 0]
+    assert m.covered.tolist() == [True, True]
+    assert truth_metrics([seg], truths).tp_rate == 1.0
+    # A segment on the first piece only does not cover the second.
+    assert match_segments([seg_x(2.0, -1.0, -0.1)], truths).covered.tolist() == [True, False]
+    # Nor does one beside the wall.
+    assert not match_segments([seg_x(2.3, -1.0, 0.9)], truths).covered.any()
+
+
+def test_covariance_alpha_widens_the_tolerance_to_the_segments_own_ellipse():
+    truths = [wall_x(2.0, -1.0, 1.0)]
+    cov = np.diag([0.03**2, np.deg2rad(2.0) ** 2])  # a short, noisy fit
+    off = seg_x(2.0, -1.0, 1.0, theta=np.deg2rad(3.0), cov=cov)  # 1.5 sigma, beyond the fixed 2 degrees
+    far = seg_x(2.0, -1.0, 1.0, theta=np.deg2rad(9.0), cov=cov)  # 4.5 sigma
+    assert match_segments([off], truths).truth_of[0] == -1
+    m = match_segments([off, far], truths, covariance_alpha=0.0027)
+    assert m.truth_of.tolist() == [0, -1]
+    assert m.dtheta[0] == pytest.approx(np.deg2rad(3.0))
+    t = truth_metrics([off, far], truths, covariance_alpha=0.0027)
+    assert t.n_detected == 1 and t.n_false == 1
+    # A precise segment gets no wider tolerance than the fixed one.
+    tight = seg_x(2.0, -1.0, 1.0, theta=np.deg2rad(3.0), cov=np.diag([1e-6, 1e-6]))
+    assert match_segments([tight], truths, covariance_alpha=0.0027).truth_of[0] == -1
+    with pytest.raises(ConfigError, match="covariance_alpha"):
+        match_segments([off], truths, covariance_alpha=1.0)

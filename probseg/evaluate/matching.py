@@ -15,6 +15,11 @@ An extracted segment matches a truth segment when
   into pieces by a thin occluder is several truths; a segment across the
   pieces is still on the wall).
 
+With ``covariance_alpha`` the line test is widened to a noise-aware one:
+the line is also close when the truth lies inside the segment's own
+covariance ellipse at that level (a short wall seen by a noisy sensor cannot
+be fitted to 2°, however well its points are grouped).
+
 Each extracted segment matches at most one truth, the close one with the
 largest overlap (then the smallest normalised line difference); a truth may be
 matched by several extracted fragments. The consistency of the segment's covariance
@@ -36,7 +41,7 @@ from ..gaussian import mahalanobis_squared
 from ..geometry import Segment, wrap_angle
 
 __all__ = [
-    "split_clutter","Match", "TruthMetrics", "match_segments", "truth_metrics", "accumulate"]
+    "split_clutter", "Match", "TruthMetrics", "match_segments", "truth_metrics", "accumulate"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +82,11 @@ class Match:
         direction, m (the coordinate of :attr:`truth_extent`).
     truth_extent : ndarray, shape (T, 2)
         Each truth segment's extent ``(lo, hi)`` along its own line direction, m.
+    covered : ndarray of bool, shape (T,)
+        For each truth segment: whether a matched extracted segment whose line
+        is close to it covers at least ``min_overlap`` of its extent. A
+        segment across two pieces of one wall (cut apart by a thin occluder)
+        matches one of them but recovers both.
     """
 
     truth_of: np.ndarray
@@ -90,6 +100,7 @@ class Match:
     consistent: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     extent: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     truth_extent: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    covered: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def _truth_list(truth: Any) -> Sequence[Any]:
@@ -112,6 +123,7 @@ def match_segments(
     max_dtheta_deg: float = 2.0,
     min_overlap: float = 0.5,
     consistent_alpha: float = 0.001,
+    covariance_alpha: float | None = None,
 ) -> Match:
     """Match extracted segments to truth segments.
 
@@ -133,6 +145,17 @@ def match_segments(
     consistent_alpha : float
         Level of the covariance test behind :attr:`Match.consistent`
         (0.001: NEES <= 13.8).
+    covariance_alpha : float, optional
+        When given, a segment's line is also close to a truth's when the
+        truth lies inside the segment's own covariance ellipse at level
+        ``1 - covariance_alpha`` (NEES ``<= chi2_2(1 - covariance_alpha)``;
+        0.0027, the two-sided 3σ tail, gives 11.8), whatever the fixed
+        tolerances say. A noise-aware tolerance: with a noisy sensor a
+        perfect grouping of a short wall's points already misses the fixed
+        2° (Schaefer et al.'s 3 cm sensor, 10 points over 0.5 m: σθ ≈ 3.8°),
+        while a fit across two walls stays far outside its own small ellipse.
+        The overlap rule applies as before. None (the default) keeps the
+        fixed tolerances only.
 
     Returns
     -------
@@ -149,12 +172,15 @@ def match_segments(
         raise ConfigError(f"max_dtheta_deg must be in (0, 180], got {max_dtheta_deg!r}")
     if not (0 < min_overlap <= 1):
         raise ConfigError(f"min_overlap must be in (0, 1], got {min_overlap!r}")
+    if covariance_alpha is not None and not (0 < covariance_alpha < 1):
+        raise ConfigError(f"covariance_alpha must be in (0, 1) or None, got {covariance_alpha!r}")
     truths = _truth_list(truth_segments)
     S, T = len(segments), len(truths)
     empty_f = np.empty(0, dtype=np.float64)
     if S == 0 or T == 0:
         return Match(np.full(S, -1, dtype=np.intp), np.empty((0, 2), dtype=np.intp), empty_f, empty_f,
-                     empty_f, empty_f, empty_f, np.zeros(T, dtype=np.intp), np.zeros(S, dtype=bool))
+                     empty_f, empty_f, empty_f, np.zeros(T, dtype=np.intp), np.zeros(S, dtype=bool),
+                     covered=np.zeros(T, dtype=bool))
     s_rho, s_theta, s_start, s_end = _line_arrays(segments)
     t_rho, t_theta, t_start, t_end = _line_arrays(truths)
     dtheta = wrap_angle(s_theta[:, None] - t_theta[None, :])
@@ -174,6 +200,9 @@ def match_segments(
         point_in = ((s_lo >= t_lo[None, :]) & (s_lo <= t_hi[None, :])).astype(np.float64)
         overlap = np.where(span > 0, inside / span, point_in)
     close = (np.abs(drho) <= max_drho) & (np.abs(dtheta) <= np.deg2rad(max_dtheta_deg))
+    seg_cov = np.array([np.asarray(s.line.cov, dtype=np.float64) for s in segments]).reshape(S, 2, 2)
+    if covariance_alpha is not None:
+        close |= _pair_nees(drho, dtheta, seg_cov, flip) <= chi2_threshold(covariance_alpha, 2)
     # Pieces of one wall cut apart by a thin occluder (a chair leg hiding one
     # beam) are separate truths; a segment across them lies along the wall all
     # the same, so its overlap counts with every close truth.
@@ -187,8 +216,13 @@ def match_segments(
     truth_of = np.where(matched, best, -1).astype(np.intp)
     seg = np.flatnonzero(matched)
     tr = best[seg]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_span = t_hi - t_lo
+        t_point_in = ((t_lo[None, :] >= s_lo) & (t_lo[None, :] <= s_hi)).astype(np.float64)
+        cover = np.where(t_span[None, :] > 0, inside / t_span[None, :], t_point_in)
+    covered = (close & matched[:, None] & (cover >= min_overlap)).any(axis=0)
     e_rho, e_theta = drho[seg, tr], dtheta[seg, tr]
-    cov = np.array([np.asarray(segments[k].line.cov, dtype=np.float64) for k in seg]).reshape(-1, 2, 2).copy()
+    cov = seg_cov[seg].copy()
     flipped = flip[seg, tr]
     cov[flipped, 0, 1] *= -1.0  # the Jacobian of (rho, theta) -> (-rho, theta + pi) is diag(-1, 1)
     cov[flipped, 1, 0] *= -1.0
@@ -196,13 +230,7 @@ def match_segments(
     consistent = np.zeros(S, dtype=bool)
     loose = np.flatnonzero(~matched)
     if loose.size:
-        C = np.array([np.asarray(segments[k].line.cov, dtype=np.float64) for k in loose])  # (L, 2, 2)
-        Cs = np.broadcast_to(C[:, None], (loose.size, T, 2, 2)).copy()
-        Cs[..., 0, 1] = np.where(flip[loose], -Cs[..., 0, 1], Cs[..., 0, 1])
-        Cs[..., 1, 0] = Cs[..., 0, 1]
-        e = np.stack((drho[loose], dtheta[loose]), axis=-1)
-        with np.errstate(invalid="ignore"):
-            d2 = mahalanobis_squared(e, Cs)
+        d2 = _pair_nees(drho[loose], dtheta[loose], seg_cov[loose], flip[loose])
         near = (overlap[loose] >= min_overlap) & (d2 <= chi2_threshold(consistent_alpha, 2))
         consistent[loose] = near.any(axis=1)
     return Match(
@@ -217,7 +245,21 @@ def match_segments(
         consistent=consistent,
         extent=np.column_stack((s_lo[seg, tr], s_hi[seg, tr])),
         truth_extent=np.column_stack((t_lo, t_hi)),
+        covered=covered,
     )
+
+
+def _pair_nees(drho: np.ndarray, dtheta: np.ndarray, cov: np.ndarray, flip: np.ndarray) -> np.ndarray:
+    """NEES of every (segment, truth) difference, shape (S, T), with each segment's covariance.
+
+    Where the normals are opposite the difference is of ``(-rho, theta + pi)``,
+    whose covariance has the off-diagonal negated (Jacobian ``diag(-1, 1)``).
+    """
+    Cs = np.broadcast_to(cov[:, None], (*drho.shape, 2, 2)).copy()
+    Cs[..., 0, 1] = np.where(flip, -Cs[..., 0, 1], Cs[..., 0, 1])
+    Cs[..., 1, 0] = Cs[..., 0, 1]
+    with np.errstate(invalid="ignore"):
+        return mahalanobis_squared(np.stack((drho, dtheta), axis=-1), Cs)
 
 
 @dataclass(frozen=True)
@@ -234,7 +276,9 @@ class TruthMetrics:
         Eligible truth segments (at least ``min_length`` long with at least
         ``min_hits`` beams).
     n_detected : int
-        Eligible truth segments matched by at least one extracted segment.
+        Eligible truth segments matched by at least one extracted segment, or
+        covered by one matched to another piece of the same line
+        (:attr:`Match.covered`).
     n_fragments : int
         Extracted segments matched to eligible truth segments.
     n_extracted : int
@@ -412,6 +456,7 @@ def truth_metrics(
     min_length: float = 0.0,
     min_hits: int = 0,
     coverage_level: float = 0.95,
+    covariance_alpha: float | None = None,
 ) -> TruthMetrics:
     """Detection, accuracy and covariance consistency of one scan's segments.
 
@@ -428,6 +473,9 @@ def truth_metrics(
         Truth segments hit by fewer beams are not counted (the thesis's 5).
     coverage_level : float
         Probability of the covariance ellipse for :attr:`TruthMetrics.coverage`.
+    covariance_alpha : float, optional
+        Also match within each segment's own covariance ellipse, see
+        :func:`match_segments`.
 
     Returns
     -------
@@ -436,12 +484,14 @@ def truth_metrics(
     if not (0 < coverage_level < 1):
         raise ConfigError(f"coverage_level must be in (0, 1), got {coverage_level!r}")
     truths = _truth_list(truth_segments)
-    m = match_segments(segments, truths, max_drho=max_drho, max_dtheta_deg=max_dtheta_deg, min_overlap=min_overlap)
+    m = match_segments(segments, truths, max_drho=max_drho, max_dtheta_deg=max_dtheta_deg, min_overlap=min_overlap,
+                       covariance_alpha=covariance_alpha)
     length = np.array([float(np.hypot(*(np.asarray(t.end) - np.asarray(t.start)))) for t in truths])
     hits = np.array([np.asarray(t.indices).size for t in truths])
     eligible = (length >= min_length) & (hits >= min_hits) if truths else np.zeros(0, dtype=bool)
     finite = np.isfinite(m.nees)
     recovered, end_error, n_end = 0.0, 0.0, 0
+    found = (m.fragments > 0) | m.covered
     for j in np.flatnonzero(eligible & (m.fragments > 0)):
         lo, hi = m.truth_extent[j]
         pieces = m.extent[m.pairs[:, 1] == j]
@@ -451,7 +501,7 @@ def truth_metrics(
     return TruthMetrics(
         n_scans=1,
         n_truth=int(eligible.sum()),
-        n_detected=int(np.count_nonzero(eligible & (m.fragments > 0))),
+        n_detected=int(np.count_nonzero(eligible & found)),
         n_fragments=int(m.fragments[eligible].sum()),
         n_extracted=len(segments),
         n_false=int(np.count_nonzero(m.truth_of < 0)),
