@@ -6,7 +6,9 @@ Every segmenter hands its point groups to the same chain of small stages:
    than ``max_invalid`` missing beam indices (§6.1);
 2. :func:`drop_small` drops groups with fewer than ``min_points`` (§6.1);
 3. :func:`fit_groups` fits each group's line with its covariance, by total
-   least squares or the EIF (§6.2);
+   least squares or the EIF (§6.2), and :func:`split_inconsistent` splits a
+   group whose residuals its points' covariances cannot explain (a fit
+   across a corner or a step; beyond the thesis);
 4. :func:`resolve_overlaps` merges, cuts or erases groups whose beam-index
    ranges overlap (§6.3);
 5. :func:`acquire_endpoints` turns each fitted group into a segment whose
@@ -31,7 +33,7 @@ import numpy as np
 
 from .errors import ConfigError, FitError, ShapeError
 from .fitting import _tls_trusted, _trusted_points
-from .gating import EuclideanGate, Gate, accept_jointly
+from .gating import EuclideanGate, Gate, MahalanobisGate, accept_jointly, chi2_thresholds
 from .gaussian import ScanPoints, point_line_residual_variance
 from .geometry import Line, Segment, normalize_line
 from .preprocess import spacing_excess
@@ -45,7 +47,9 @@ __all__ = [
     "split_gaps",
     "drop_small",
     "fit_groups",
+    "split_inconsistent",
     "resolve_overlaps",
+    "merge_consistent",
     "acquire_endpoints",
     "check_length",
     "postprocess",
@@ -89,6 +93,15 @@ class SegmentCriteria:
         which a continuous surface is still expected. The gap test is run on
         the part of the difference beyond the spacing such a surface gives
         (:func:`probseg.preprocess.spacing_excess`).
+    consistency_gate : MahalanobisGate or None
+        The fit-consistency test of :func:`split_inconsistent`: a fitted
+        group whose normalised residual sum exceeds the chi-square quantile
+        at level ``1 - alpha`` with ``n - 2`` degrees of freedom, with the
+        point variances plus ``model_sigma**2``, is split where two lines fit
+        best. Default ``MahalanobisGate(alpha=0.001, model_sigma=0.01)``:
+        the 1 cm model term, the pipeline's Mahalanobis default, absorbs the
+        centimetre a real wall departs from a plane. None disables the stage
+        (the thesis has no such check).
     extreme_search : bool
         Whether :func:`acquire_endpoints` takes the extreme members along the
         line (§6.4 "Endpoint Optimization") or the first and last in beam
@@ -110,6 +123,7 @@ class SegmentCriteria:
     min_density: float | None = None
     merge_gate: Gate = EuclideanGate(threshold=0.05)
     gap_max_incidence_deg: float = 80.0
+    consistency_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.01)
     extreme_search: bool = True
     max_overlap_rounds: int = 1000
 
@@ -131,6 +145,9 @@ class SegmentCriteria:
         for name in ("gap_gate", "merge_gate"):
             if not isinstance(getattr(self, name), Gate):
                 raise ConfigError(f"SegmentCriteria.{name} must be a Gate, got {type(getattr(self, name)).__name__}")
+        if self.consistency_gate is not None and not isinstance(self.consistency_gate, MahalanobisGate):
+            raise ConfigError("SegmentCriteria.consistency_gate must be a MahalanobisGate or None, got "
+                              f"{type(self.consistency_gate).__name__}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -545,6 +562,312 @@ def _fit_located(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, metho
     return tuple(FittedGroup(idx[lo:hi], line) for lo, hi, line in zip(b[:-1], b[1:], lines))
 
 
+# -- stage 3b: fit consistency ------------------------------------------------------
+
+def _normal_variances(points: ScanPoints, pos: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Each member's variance along its line's normal ``(c, s)``: ``n^T S n``."""
+    S = points.cov.take(pos, axis=0).reshape(-1, 4)
+    return S[:, 0] * c * c + (S[:, 1] + S[:, 2]) * c * s + S[:, 3] * s * s
+
+
+def _tls_lines(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The total-least-squares lines (eq. 76) of many groups, without covariances: ``(rho, theta)``.
+
+    The line part of :func:`_fit_many`, for tests that need only the line;
+    groups of fewer than two distinct points get a NaN line.
+    """
+    sizes = np.diff(bounds)
+    starts = bounds[:-1]
+    gid = np.repeat(np.arange(sizes.size), sizes)
+    P = points.xy.take(flat, axis=0)
+    n = sizes.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = np.add.reduceat(P, starts, axis=0) / n[:, None]
+    q = P - m.take(gid, axis=0)
+    sxx, sxy, syy = np.add.reduceat(q.take([0, 0, 1], axis=1) * q.take([0, 1, 1], axis=1), starts, axis=0).T
+    theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+    rho = m[:, 0] * np.cos(theta) + m[:, 1] * np.sin(theta)
+    return rho, theta
+
+
+def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate) -> np.ndarray:
+    """``T = sum_i d_i^2 / (n^T S_i n + model_sigma^2)`` of each group about its own TLS line.
+
+    ``d_i`` is a member's residual to the group's total-least-squares line
+    (eq. 12), ``S_i`` its covariance, ``n`` the line's normal. When the
+    members lie on one line with the modelled noise, ``T`` is chi-square with
+    ``n - 2`` degrees of freedom (two parameters were fitted; the TLS line is
+    within a small fraction of σ of the EIF's, so the test is the same
+    whichever fit the chain uses). NaN for a group without a line.
+    """
+    sizes = np.diff(bounds)
+    if flat.size == 0:
+        return np.zeros(sizes.size)
+    rho, theta = _tls_lines(points, flat, bounds)
+    gid = np.repeat(np.arange(sizes.size), sizes)
+    c, s = np.cos(theta).take(gid), np.sin(theta).take(gid)
+    xy = points.xy.take(flat, axis=0)
+    d = xy[:, 0] * c + xy[:, 1] * s - rho.take(gid)
+    var = _normal_variances(points, flat, c, s) + gate.model_sigma**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.add.reduceat(d * d / var, bounds[:-1])
+
+
+def _consistency_ratio(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate) -> np.ndarray:
+    """The fit-consistency statistic of each group over its quantile; above 1 fails.
+
+    ``T / chi2_{n-2}(1 - alpha)`` with ``T`` of :func:`_residual_sums`; 0 for
+    groups of two points, inf for a group that has no line.
+    """
+    sizes = np.diff(bounds)
+    T = _residual_sums(points, flat, bounds, gate)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = T / chi2_thresholds(gate.alpha, np.maximum(sizes - 2, 1))
+    return np.where(sizes > 2, np.where(np.isnan(ratio), np.inf, ratio), 0.0)
+
+
+def _two_line_break(xy: np.ndarray) -> int:
+    """Where one ordered run of points is best described by two lines.
+
+    The split ``k`` (pieces ``[:k]`` and ``[k:]``, each at least 2 points)
+    that minimises the sum of the two pieces' total-least-squares residual
+    sums, the smallest eigenvalue of each piece's scatter matrix, computed for
+    every ``k`` at once from running sums.
+    """
+    q = xy - xy.mean(axis=0)
+    x, y = q[:, 0], q[:, 1]
+
+    def scatter_min(cols: np.ndarray) -> np.ndarray:
+        # cols: running sums of (1, x, y, xx, xy, yy) for the prefixes of length 2..n-2
+        n, sx, sy, sxx, sxy, syy = cols.T
+        cxx, cxy, cyy = sxx - sx * sx / n, sxy - sx * sy / n, syy - sy * sy / n
+        return 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+
+    F = np.column_stack((np.ones_like(x), x, y, x * x, x * y, y * y))
+    head = np.cumsum(F, axis=0)[1:-2]            # prefixes of 2 .. n-2 points
+    tail = np.cumsum(F[::-1], axis=0)[1:-2][::-1]  # the matching suffixes of n-2 .. 2 points
+    cost = scatter_min(head) + scatter_min(tail)
+    return int(np.argmin(cost)) + 2
+
+
+def split_inconsistent(
+    points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
+    fit: str = "tls",
+) -> StageResult:
+    """Split fitted groups whose residuals their points' noise cannot explain.
+
+    A segmenter's gate decides group by group, point by point; a group can
+    pass it and still not be one line: a run across a 10 cm door recess, or
+    a corner seen at grazing incidence, stays within an 8 cm split threshold
+    but leaves residuals of several centimetres that a 5 mm sensor cannot
+    produce. The test (:func:`_consistency_ratio`) is the chi-square test of
+    the normalised residual sum with ``n - 2`` degrees of freedom under
+    ``criteria.consistency_gate``. A failing group is cut at the point where
+    two lines fit it best (:func:`_two_line_break`), each piece refitted and
+    tested again, until every piece passes or has fewer than
+    ``criteria.min_points`` members; those are dropped and reported. The
+    pieces of one round are fitted and tested together.
+
+    Not in the thesis: it applies the covariances of §3.3 to the groups of
+    every segmenter, whatever gate the segmenter used.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the fitted groups sorted by first beam index.
+        ``diagnostics``: ``n_inconsistent`` groups, ``n_splits``,
+        ``split_after`` (the beam index ending the first piece of every cut,
+        sorted), ``dropped_indices`` (members of pieces below ``min_points``,
+        sorted).
+    """
+    _check_fit(fit)
+    gate = criteria.consistency_gate
+    empty = {"n_inconsistent": 0, "n_splits": 0, "split_after": [], "dropped_indices": np.empty(0, np.intp)}
+    if gate is None or not fitted:
+        return StageResult(tuple(fitted), empty)
+    flat, bounds = _flatten(points, fitted)
+    bad = _consistency_ratio(points, flat, bounds, gate) > 1.0
+    if not bad.any():
+        return StageResult(tuple(fitted), empty)
+    b = bounds.tolist()
+    out = [g for g, failed in zip(fitted, bad.tolist()) if not failed]
+    failing = [flat[b[k]:b[k + 1]] for k in np.flatnonzero(bad).tolist()]
+    cuts: list[int] = []
+    dropped: list[np.ndarray] = []
+    passed: list[np.ndarray] = []
+    while failing:
+        pieces = []
+        for pos in failing:
+            if pos.size < 4:  # no two pieces of two points: not a line at all
+                dropped.append(pos)
+                continue
+            k = _two_line_break(points.xy.take(pos, axis=0))
+            cuts.append(int(points.indices[pos[k - 1]]))
+            for part in (pos[:k], pos[k:]):
+                (pieces if part.size >= criteria.min_points else dropped).append(part)
+        if not pieces:
+            break
+        p_flat, p_bounds = np.concatenate(pieces), np.zeros(len(pieces) + 1, dtype=np.intp)
+        np.cumsum([p.size for p in pieces], out=p_bounds[1:])
+        again = (_consistency_ratio(points, p_flat, p_bounds, gate) > 1.0).tolist()
+        passed.extend(p for p, failed in zip(pieces, again) if not failed)
+        failing = [p for p, failed in zip(pieces, again) if failed]
+    if passed:
+        p_flat, p_bounds = np.concatenate(passed), np.zeros(len(passed) + 1, dtype=np.intp)
+        np.cumsum([p.size for p in passed], out=p_bounds[1:])
+        out.extend(_fit_located(points, p_flat, p_bounds, fit))
+    out.sort(key=lambda g: (int(g.indices[0]), int(g.indices[-1])))
+    lost = np.unique(points.indices.take(np.concatenate(dropped))) if dropped else np.empty(0, np.intp)
+    return StageResult(tuple(out), {"n_inconsistent": int(bad.sum()), "n_splits": len(cuts),
+                                    "split_after": sorted(cuts), "dropped_indices": lost})
+
+
+def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Sequence[int],
+                    criteria: SegmentCriteria, gate: Gate) -> np.ndarray:
+    """For each ``i`` in ``which``: whether group ``i + 1`` continues group ``i`` in beam order.
+
+    ``members`` are the groups' sorted beam indices.
+
+    They may share their end beam (a Split & Merge corner) but not more, at
+    most ``criteria.max_invalid`` beams may be missing between them, and
+    their facing end points must pass the gap test of :func:`split_gaps`
+    (one batched call for all pairs).
+    """
+    last = np.array([int(members[i][-1]) for i in which], dtype=np.intp)
+    first = np.array([int(members[i + 1][0]) for i in which], dtype=np.intp)
+    ok = (first >= last) & (first - last - 1 <= criteria.max_invalid)
+    apart = np.flatnonzero(ok & (first > last))
+    if apart.size:
+        ends = points.positions_of(np.column_stack((last[apart], first[apart])).ravel())
+        far, gap = _gap_breaks(points, ends, criteria, gate)
+        ok[apart] = ~(far | gap)[::2]  # pairs (0, 1), (2, 3), ...; (1, 2) joins two different pairs
+    return ok
+
+
+#: Directions further apart than this, and than 5 σ of their difference, are
+#: not tested for one line (a cheap first cut: such a union always fails).
+_MAX_MERGE_TURN = float(np.deg2rad(20.0))
+
+
+def _could_be_one_line(groups: Sequence[Any], which: Sequence[int]) -> np.ndarray:
+    """For each ``i`` in ``which``: whether groups ``i`` and ``i + 1`` point in compatible directions.
+
+    Only fitted groups are compared (a union made in this stage has no line
+    yet and is always tested); directions are compared modulo π.
+    """
+    out = np.ones(len(which), dtype=bool)
+    for k, i in enumerate(which):
+        a, b = groups[i], groups[i + 1]
+        if isinstance(a, FittedGroup) and isinstance(b, FittedGroup):
+            turn = abs(float(np.angle(np.exp(2j * (a.line.theta - b.line.theta))))) / 2.0
+            spread = 5.0 * float(np.sqrt(max(a.line.cov[1, 1] + b.line.cov[1, 1], 0.0)))
+            out[k] = turn <= max(_MAX_MERGE_TURN, spread)
+    return out
+
+
+def _union_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The sorted union of two sorted index arrays where ``b`` starts at or after ``a``'s end."""
+    return np.concatenate((a, b[1:])) if b[0] == a[-1] else np.concatenate((a, b))
+
+
+def merge_consistent(
+    points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
+    gate: Gate | None = None, fit: str = "tls",
+) -> StageResult:
+    """Merge neighbouring groups that the fit-consistency test takes for one line.
+
+    The counterpart of :func:`split_inconsistent`. A segmenter can cut one
+    wall into pieces that its gate keeps apart: Split & Merge at a noise
+    spike beyond its split threshold (3 cm range noise puts one point in 100
+    beyond 8 cm), RANSAC and Hough when an inlier band misses a few points.
+    Two groups that follow each other in beam order, with no gap that
+    :func:`split_gaps` would cut (``gate``, else ``criteria.gap_gate``) and
+    sharing at most their end beam, are merged when their union passes the
+    chi-square test of ``criteria.consistency_gate`` (see
+    :func:`split_inconsistent`). Like the merge of Split & Merge (§5.2), the
+    pair that fits best (the smallest ratio of the statistic to its
+    quantile) merges first; the merges run in rounds (each group in at
+    most one merge per round), after which the pairs around the new unions
+    are scored again, until no pair passes.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the fitted groups sorted by first beam index.
+        ``diagnostics``: ``n_merged``, ``merged_ranges`` (the first and last
+        beam of every union).
+    """
+    _check_fit(fit)
+    consistency = criteria.consistency_gate
+    groups: list[Any] = sorted(fitted, key=lambda g: (int(g.indices[0]), int(g.indices[-1])))
+    empty = {"n_merged": 0, "merged_ranges": []}
+    if consistency is None or len(groups) < 2:
+        return StageResult(tuple(groups), empty)
+    gap_gate = criteria.gap_gate if gate is None else gate
+    # A merged union stays a bare index array until the end, where all of them
+    # are fitted in one batch: only the test needs a line before that.
+    members = [g.indices for g in groups]
+
+    def score(which: list[int]) -> list[tuple[float, np.ndarray | None]]:
+        """(ratio, union indices) of group ``i`` with group ``i + 1``; inf when not adjacent."""
+        out: list[tuple[float, np.ndarray | None]] = [(np.inf, None)] * len(which)
+        if not which:
+            return out
+        ok = _adjacent_pairs(points, members, which, criteria, gap_gate)
+        ok &= _could_be_one_line(groups, which)
+        todo = np.flatnonzero(ok).tolist()
+        if todo:
+            pairs = [(members[which[t]], members[which[t] + 1]) for t in todo]
+            unions = [_union_of(a, b) for a, b in pairs]
+            flat, bounds = _flatten(points, unions)
+            sizes = np.diff(bounds)
+            T_union = _residual_sums(points, flat, bounds, consistency)
+            # The two sides about their own lines, for the test of one line
+            # against two lines meeting at the junction.
+            flat2, bounds2 = _flatten(points, [p for pair in pairs for p in pair])
+            T_sides = _residual_sums(points, flat2, bounds2, consistency).reshape(-1, 2).sum(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                whole = T_union / chi2_thresholds(consistency.alpha, np.maximum(sizes - 2, 1))
+                kink = np.maximum(T_union - T_sides, 0.0) / chi2_thresholds(consistency.alpha, [2])[0]
+            ratio = np.where(np.isnan(whole) | np.isnan(kink), np.inf, np.maximum(whole, kink))
+            for t, r, u in zip(todo, ratio.tolist(), unions):
+                out[t] = (r, u)
+        return out
+
+    ranked = score(list(range(len(groups) - 1)))
+    merged_ranges: list[tuple[int, int]] = []
+    while True:
+        # One round merges, best first, every passing pair whose groups no
+        # better pair of the round has taken; then the pairs around the new
+        # unions are scored again, all in one batch.
+        order = sorted((r, i) for i, (r, _) in enumerate(ranked) if r <= 1.0)
+        if not order:
+            break
+        taken: set[int] = set()
+        chosen = []
+        for _, i in order:
+            if i not in taken and i + 1 not in taken:
+                taken.update((i, i + 1))
+                chosen.append(i)
+        for i in sorted(chosen, reverse=True):  # from the end, so the earlier positions stay valid
+            union = ranked[i][1]
+            groups[i : i + 2] = [union]
+            members[i : i + 2] = [union]
+            merged_ranges.append((int(union[0]), int(union[-1])))
+            del ranked[i]
+        # Position of each union now: chosen pairs before it each removed one group.
+        at = [i - k for k, i in enumerate(sorted(chosen))]
+        near = sorted({k for i in at for k in (i - 1, i) if 0 <= k < len(groups) - 1})
+        for k, v in zip(near, score(near)):
+            ranked[k] = v
+    merged_ranges.sort()
+    bare = [k for k, g in enumerate(groups) if not isinstance(g, FittedGroup)]
+    if bare:
+        for k, g in zip(bare, fit_groups(points, [groups[k] for k in bare], fit)):
+            groups[k] = g
+    return StageResult(tuple(groups), {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
+
+
 # -- stage 4: overlaps -------------------------------------------------------------
 
 def _first_overlap(keys: Sequence[tuple[int, int]]) -> tuple[int, int] | None:
@@ -916,7 +1239,7 @@ def postprocess(
     """Turn a segmenter's point groups into checked segments (thesis §6).
 
     Runs :func:`split_gaps`, :func:`drop_small`, :func:`fit_groups`,
-    :func:`resolve_overlaps`, :func:`acquire_endpoints` and
+    :func:`split_inconsistent`, :func:`resolve_overlaps`, :func:`acquire_endpoints` and
     :func:`check_length` in that order.
 
     Parameters
@@ -949,7 +1272,14 @@ def postprocess(
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, small.items)
     fitted = _fit_located(points, flat, bounds, fit)
+    consistent = split_inconsistent(points, fitted, criteria, fit)
+    if consistent.diagnostics["n_splits"]:
+        fitted = consistent.items
+        flat, bounds = _flatten(points, fitted)
     overlaps = resolve_overlaps(points, fitted, criteria, gate, fit)
+    joined = merge_consistent(points, overlaps.items, criteria, gate, fit)
+    if joined.diagnostics["n_merged"]:
+        overlaps = StageResult(joined.items, overlaps.diagnostics)
     if len(overlaps.items) == len(fitted) and all(a is b for a, b in zip(overlaps.items, fitted)):
         segments = _endpoints(points, overlaps.items, flat, bounds, criteria.extreme_search) if fitted else ()
     else:
@@ -969,10 +1299,13 @@ def postprocess(
         "n_segments": len(kept),
         "split_gaps": split.diagnostics,
         "drop_small": small.diagnostics,
+        "split_inconsistent": consistent.diagnostics,
         "resolve_overlaps": overlaps.diagnostics,
+        "merge_consistent": joined.diagnostics,
         "check_length": length.diagnostics,
         "removed_points": {
             "drop_small": gone(small.diagnostics["dropped_indices"]),
+            "split_inconsistent": gone(consistent.diagnostics["dropped_indices"]),
             "resolve_overlaps": gone(overlaps.diagnostics["removed_indices"]),
             "check_length": gone(np.concatenate([length.diagnostics["too_short_indices"],
                                                  length.diagnostics["too_sparse_indices"]])),

@@ -19,6 +19,13 @@ The references are ``tests/data/speed_reference.npz`` and
 
 which runs :func:`_results` on the datasets below and writes the files; run
 it again only if a result is meant to change.
+
+The fit-consistency stages added later (``split_inconsistent`` and
+``merge_consistent``, issue #4) change results on purpose; they are switched
+off here (``SegmentCriteria(consistency_gate=None)``), and so is RANSAC's
+default pair window (``pair_window=None``, the thesis's draw, which was the
+default then), so the references still check that everything else gives
+what it gave before.
 """
 
 from __future__ import annotations
@@ -32,6 +39,12 @@ import pytest
 from probseg.evaluate.datasets import load_frames, simulated_frames
 from probseg.gating import MahalanobisGate
 from probseg.pipeline import segment
+from probseg.postprocess import SegmentCriteria
+
+#: The pipeline as it was when the references were made: without the
+#: consistency stages, and RANSAC drawing its pairs from all points.
+REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None)
+REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None}}
 
 DATA = Path(__file__).resolve().parent / "data"
 SIM_REFERENCE = DATA / "speed_reference.npz"
@@ -68,7 +81,8 @@ def _results(scans) -> dict[str, np.ndarray]:
     for k, scan in enumerate(scans):
         for method in METHODS:
             for gate in GATES:
-                r = segment(scan, method, gate=_gate(gate), rng=k)
+                r = segment(scan, method, gate=_gate(gate), criteria=REFERENCE_CRITERIA, rng=k,
+                            **REFERENCE_PARAMS.get(method, {}))
                 n_segments.append(len(r.segments))
                 for s in r.segments:
                     c = s.line.cov

@@ -1,0 +1,143 @@
+"""The fit-consistency stages of postprocessing: split_inconsistent and merge_consistent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from probseg.errors import ConfigError
+from probseg.gating import EuclideanGate, MahalanobisGate, chi2_threshold, chi2_thresholds
+from probseg.geometry import angle_difference
+from probseg.postprocess import (
+    SegmentCriteria,
+    _two_line_break,
+    fit_groups,
+    merge_consistent,
+    postprocess,
+    split_inconsistent,
+)
+
+from test_postprocess import cast, group, points_of
+
+SICK_NOISE = 0.005
+
+
+def noisy_points(walls, rng):
+    r, wall = cast(walls, noise=SICK_NOISE, rng=rng)
+    r[~np.isfinite(r)] = np.nan
+    pts = points_of(r)
+    return pts, wall[pts.indices]
+
+
+def within_3_sigma(line, rho, theta) -> bool:
+    sd = line.std
+    return abs(line.rho - rho) <= 3 * sd[0] and abs(angle_difference(line.theta, theta)) <= 3 * sd[1]
+
+
+# A wall x = 3 with a door recess 0.1 m deep from y = 0.2 to y = 1.0 (its back x = 3.1).
+RECESS = [((3.0, -2.0), (3.0, 0.2)), ((3.0, 0.2), (3.1, 0.2)), ((3.1, 0.2), (3.1, 1.0)),
+          ((3.1, 1.0), (3.0, 1.0)), ((3.0, 1.0), (3.0, 2.0))]
+
+
+def test_a_group_across_a_recess_is_split_at_its_steps(rng):
+    pts, ids = noisy_points(RECESS, rng)
+    whole = pts.indices[ids >= 0]
+    # Every point lies within 8 cm of one line: a Split & Merge chord test at
+    # 0.08 m would keep the group whole.
+    line = fit_groups(pts, [group(whole)])[0].line
+    assert np.abs(line.residual(pts.xy[np.isin(pts.indices, whole)])).max() < 0.08
+    out = split_inconsistent(pts, fit_groups(pts, [group(whole)]))
+    d = out.diagnostics
+    assert d["n_inconsistent"] == 1 and d["n_splits"] >= 2
+    # The pieces are the wall, the recess back and the wall again, each on its true line.
+    long_pieces = [g for g in out.items if len(g) >= 20]
+    assert len(long_pieces) == 3
+    truths = [(3.0, 0.0), (3.1, 0.0), (3.0, 0.0)]
+    for g, (rho, theta) in zip(long_pieces, truths):
+        assert within_3_sigma(g.line, rho, theta), (g.indices[[0, -1]], g.line)
+    firsts = [int(g.indices[0]) for g in out.items]
+    assert firsts == sorted(firsts)
+    # Every beam is in a piece or reported.
+    kept = np.concatenate([g.indices for g in out.items])
+    np.testing.assert_array_equal(np.union1d(kept, d["dropped_indices"]), whole)
+
+
+def test_straight_walls_are_rarely_split(rng):
+    # 400 noisy walls at random distances and angles: at alpha = 0.001 the test
+    # should split about 0.4 of them; 4 allows for the binomial spread.
+    splits = 0
+    for _ in range(400):
+        rho, theta = rng.uniform(1.0, 7.0), rng.uniform(-0.6, 0.6)
+        n = np.array([np.cos(theta), np.sin(theta)])
+        foot, direction = rho * n, np.array([-n[1], n[0]])
+        a, b = foot - 2.0 * direction, foot + 2.0 * direction
+        pts, ids = noisy_points([(tuple(a), tuple(b))], rng)
+        members = pts.indices[ids == 0]
+        out = split_inconsistent(pts, fit_groups(pts, [group(members)]))
+        splits += out.diagnostics["n_inconsistent"]
+    assert splits <= 4
+
+
+def test_two_line_break_finds_the_corner():
+    t = np.linspace(0.0, 1.0, 11)
+    xy = np.concatenate((np.column_stack((t, 0 * t)), np.column_stack((1.0 + 0 * t[1:], t[1:]))))
+    assert _two_line_break(xy) in (10, 11)  # the corner point may go with either side
+
+
+def test_one_wall_cut_into_pieces_is_merged_back(rng):
+    pts, ids = noisy_points([((2.0, -3.0), (2.0, 3.0))], rng)
+    members = pts.indices[ids == 0]
+    pieces = np.array_split(members, 4)
+    # A shared end beam (Split & Merge) between the first two, plain adjacency otherwise.
+    pieces[1] = np.concatenate(([pieces[0][-1]], pieces[1]))
+    out = merge_consistent(pts, fit_groups(pts, [group(p) for p in pieces]))
+    assert out.diagnostics["n_merged"] == 3 and len(out.items) == 1
+    np.testing.assert_array_equal(out.items[0].indices, members)
+    assert within_3_sigma(out.items[0].line, 2.0, 0.0)
+
+
+def test_a_corner_and_a_gap_are_not_merged(rng):
+    corner = [((2.0, -3.0), (2.0, 2.0)), ((2.0, 2.0), (-3.0, 2.0))]
+    pts, ids = noisy_points(corner, rng)
+    sides = [group(pts.indices[ids == w]) for w in (0, 1)]
+    out = merge_consistent(pts, fit_groups(pts, sides))
+    assert out.diagnostics["n_merged"] == 0 and len(out.items) == 2
+    # One wall, but the pieces lie 6 beams apart: more than max_invalid = 2 missing.
+    pts, ids = noisy_points([((2.0, -3.0), (2.0, 3.0))], rng)
+    members = pts.indices[ids == 0]
+    a, b = members[:80], members[86:]
+    out = merge_consistent(pts, fit_groups(pts, [group(a), group(b)]))
+    assert out.diagnostics["n_merged"] == 0
+
+
+def test_postprocess_reports_the_new_stages_and_loses_nothing(rng):
+    pts, ids = noisy_points(RECESS, rng)
+    whole = pts.indices[ids >= 0]
+    out = postprocess(pts, [group(whole)])
+    d = out.diagnostics
+    assert d["split_inconsistent"]["n_splits"] >= 2
+    used = np.unique(np.concatenate([s.indices for s in out.segments]))
+    removed = np.concatenate(list(d["removed_points"].values()))
+    np.testing.assert_array_equal(np.union1d(used, removed), whole)
+    # Switched off, the group stays one segment.
+    off = postprocess(pts, [group(whole)], criteria=SegmentCriteria(consistency_gate=None))
+    assert len(off.segments) == 1
+    assert off.diagnostics["split_inconsistent"]["n_splits"] == 0
+    assert off.diagnostics["merge_consistent"]["n_merged"] == 0
+
+
+def test_consistency_gate_must_be_a_mahalanobis_gate_or_none():
+    with pytest.raises(ConfigError, match="consistency_gate"):
+        SegmentCriteria(consistency_gate=EuclideanGate(0.05))
+    SegmentCriteria(consistency_gate=MahalanobisGate(alpha=0.01, model_sigma=0.0))
+
+
+def test_chi2_thresholds_equal_the_single_quantiles():
+    dof = np.array([1, 2, 3, 50, 200, 3000, 7])
+    np.testing.assert_allclose(chi2_thresholds(0.001, dof), [chi2_threshold(0.001, int(k)) for k in dof],
+                               rtol=1e-12)
+    assert chi2_thresholds(0.05, np.array([], dtype=int)).shape == (0,)
+    with pytest.raises(ConfigError, match="dof"):
+        chi2_thresholds(0.05, [0, 1])
+    with pytest.raises(ConfigError, match="alpha"):
+        chi2_thresholds(1.5, [1])
