@@ -200,8 +200,14 @@ def wall_coverage(grouping, label):
 
 def test_l_corner_recovered():
     """RANSAC fragments walls (§7.3, Fig. 35), so a wall may need several groups."""
-    for seg, gate, need in ((Ransac(), None, 0.85), (Ransac(), MahalanobisGate(model_sigma=0.01), 0.9),
-                            (SplitRansac(), None, 0.95), (Ransac(refit=True), None, 0.85)):
+    maha = MahalanobisGate(model_sigma=0.01)
+    # The thesis's whole-set pairs, and the default pair window of 10 places:
+    # with the window, close pairs tilt a few Mahalanobis lines (17 of 20).
+    thesis = dict(pair_window=None)
+    for seg, gate, need in ((Ransac(**thesis), None, 0.85), (Ransac(**thesis), maha, 0.9),
+                            (SplitRansac(**thesis), None, 0.95), (Ransac(refit=True, **thesis), None, 0.85),
+                            (Ransac(), None, 0.95), (Ransac(), maha, 0.85), (SplitRansac(), None, 0.95),
+                            (Ransac(refit=True), None, 0.95)):
         good = 0
         for seed in range(20):
             points, label = polygon_scan(L_CORNER, np.random.default_rng(seed))
@@ -319,5 +325,5 @@ def test_range_relative_gates_match_reference(gate):
     points, _ = polygon_scan(ROOM, np.random.default_rng(22))
     for seed in range(4):
         expected = reference_ransac(points, gate, 40, 5, np.random.default_rng(seed))
-        got = Ransac().groups(points, gate, rng=seed)
+        got = Ransac(pair_window=None).groups(points, gate, rng=seed)
         assert [g.indices.tolist() for g in got.groups] == [e.tolist() for e in expected]

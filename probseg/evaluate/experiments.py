@@ -390,6 +390,8 @@ def comparison(
 # -- 4. robustness (§8.1, Fig. 69) -------------------------------------------------------
 
 ROBUSTNESS_METHODS = ("ransac", "hough_revote", "em")
+#: Segmenters whose pairs follow the beam order by default.
+_WINDOWED = ("ransac", "split_ransac")
 
 
 @dataclass(frozen=True)
@@ -451,7 +453,8 @@ def robustness(
     """Find one segment inside a uniform point cloud (thesis §8.1, Fig. 69).
 
     ``n_points`` points in a 1 m² square, of which ``inlier_rate`` lie on a
-    1 m segment; only the unordered-capable methods run (RANSAC, Hough, EM).
+    1 m segment; only the unordered-capable methods run (RANSAC, Hough, EM),
+    RANSAC with ``pair_window=None`` since a cloud has no beam order.
     A seed *detects* the line when a group's TLS line lies within 0.05 m and
     2° of the truth and holds at least half the line's points. Fragmentation
     counts the groups that match the line.
@@ -477,7 +480,9 @@ def robustness(
     for method, rate in _progress(jobs, progress, total=len(jobs), desc="robustness"):
         if not 0 < rate <= 1:
             raise ConfigError(f"inlier rates must be in (0, 1], got {rate!r}")
-        segmenter = get_segmenter(method)
+        # A cloud has no scan order for RANSAC's pair window to follow: pairs
+        # come from the whole set, as in the thesis.
+        segmenter = get_segmenter(method, **({"pair_window": None} if method in _WINDOWED else {}))
         detected, fragments, dtheta, drho, recall, n_groups = [], [], [], [], [], []
         for k in range(seeds):
             rng = np.random.default_rng([seed, k])

@@ -347,12 +347,15 @@ class Ransac(_RansacCommon):
     max_trials : int, optional
         Overrides ``k = ceil(eq. 48)``, the consecutive failures that end the
         search.
-    pair_window : int, optional
-        The thesis draws both points from all remaining points
-        (``generateRandomLine(P_n)``), which is the default ``None``. With a
-        window, the second point is drawn among the remaining points at most
-        ``pair_window`` places from the first in beam order, which raises the
-        chance that a pair lies on one wall.
+    pair_window : int or None
+        The second point of a pair is drawn among the remaining points at
+        most ``pair_window`` places from the first in beam order (default 10),
+        which raises the chance that a pair lies on one wall. ``None`` draws
+        both from all remaining points, as the thesis does
+        (``generateRandomLine(P_n)``). Not the thesis's default: with its
+        whole-set draw, a wall of 12 to 19 points among 300 is paired with
+        itself in under 15 % of the k = 40 tries, and RANSAC found 0.78 of the
+        laboratory's walls; with the window 0.97 (issue #4 acceptance runs).
     refit : bool
         Not in the thesis, off by default: refit the consensus set by total
         least squares and collect the remaining points again against the fit.
@@ -383,7 +386,7 @@ class Ransac(_RansacCommon):
     z: float = 0.8
     min_points: int = 5
     max_trials: int | None = None
-    pair_window: int | None = None
+    pair_window: int | None = 10
     refit: bool = False
     batch_size: int = 4
 
@@ -470,7 +473,7 @@ class SplitRansac(_RansacCommon):
     min_points: int = 5
     split_threshold: float = 2.0
     max_trials: int | None = None
-    pair_window: int | None = None
+    pair_window: int | None = 10
     refit: bool = False
     batch_size: int = 4
     coarse_gate: Gate | None = None
