@@ -46,11 +46,14 @@ __all__ = [
     "PostprocessResult",
     "split_gaps",
     "drop_small",
+    "assign_corners",
+    "trim_ends",
     "fit_groups",
     "split_inconsistent",
     "resolve_overlaps",
     "merge_consistent",
     "acquire_endpoints",
+    "close_corners",
     "check_length",
     "postprocess",
 ]
@@ -102,6 +105,20 @@ class SegmentCriteria:
         the 1 cm model term, the pipeline's Mahalanobis default, absorbs the
         centimetre a real wall departs from a plane. None disables the stage
         (the thesis has no such check).
+    end_gate : MahalanobisGate or None
+        The test of :func:`trim_ends`: a group's first or last member whose
+        residual to the line of the other members fails it (chi-square, one
+        degree of freedom, Šidák level for the two ends) is dropped. Default
+        ``MahalanobisGate(alpha=0.001, model_sigma=0.0)``: an end point is
+        compared with its own neighbours, where no bending of a long wall
+        needs absorbing. None disables the stage.
+    max_end_trim : int
+        At most this many members leave each end of a group (default 2).
+    assign_corners : bool
+        Whether :func:`assign_corners` gives a beam that two neighbouring
+        groups share (a Split & Merge vertex) to the one side it lies on, and
+        :func:`close_corners` then ends both segments at their lines'
+        intersection. False keeps the shared beam in both fits.
     extreme_search : bool
         Whether :func:`acquire_endpoints` takes the extreme members along the
         line (§6.4 "Endpoint Optimization") or the first and last in beam
@@ -124,6 +141,9 @@ class SegmentCriteria:
     merge_gate: Gate = EuclideanGate(threshold=0.05)
     gap_max_incidence_deg: float = 80.0
     consistency_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.01)
+    end_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.0)
+    max_end_trim: int = 2
+    assign_corners: bool = True
     extreme_search: bool = True
     max_overlap_rounds: int = 1000
 
@@ -145,9 +165,13 @@ class SegmentCriteria:
         for name in ("gap_gate", "merge_gate"):
             if not isinstance(getattr(self, name), Gate):
                 raise ConfigError(f"SegmentCriteria.{name} must be a Gate, got {type(getattr(self, name)).__name__}")
-        if self.consistency_gate is not None and not isinstance(self.consistency_gate, MahalanobisGate):
-            raise ConfigError("SegmentCriteria.consistency_gate must be a MahalanobisGate or None, got "
-                              f"{type(self.consistency_gate).__name__}")
+        for name in ("consistency_gate", "end_gate"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, MahalanobisGate):
+                raise ConfigError(f"SegmentCriteria.{name} must be a MahalanobisGate or None, got "
+                                  f"{type(value).__name__}")
+        if int(self.max_end_trim) != self.max_end_trim or self.max_end_trim < 0:
+            raise ConfigError(f"SegmentCriteria.max_end_trim must be an integer >= 0, got {self.max_end_trim!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -509,6 +533,164 @@ def drop_small(groups: Sequence[PointGroup], criteria: SegmentCriteria = Segment
             lost_parts.append(idx)
     lost = np.unique(np.concatenate(lost_parts)) if dropped else np.empty(0, np.intp)
     return StageResult(tuple(kept), {"n_dropped": len(dropped), "dropped_indices": lost})
+
+
+# -- stage 2b: shared corners ------------------------------------------------------
+
+def _corner_offsets(points: ScanPoints, sides: Sequence[np.ndarray], corner: np.ndarray) -> np.ndarray:
+    """Normalised distances ``|d| / sqrt(n^T S n)`` of corner points to their sides' TLS lines.
+
+    ``sides[k]`` are the beam indices of a side without its corner
+    ``corner[k]``; one batched fit for all of them.
+    """
+    flat, bounds = _flatten(points, sides)
+    rho, theta = _tls_lines(points, flat, bounds)
+    c, s = np.cos(theta), np.sin(theta)
+    pos = points.positions_of(corner)
+    xy = points.xy.take(pos, axis=0)
+    d = xy[:, 0] * c + xy[:, 1] * s - rho
+    var = _normal_variances(points, pos, c, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(d) / np.sqrt(var)
+
+
+def assign_corners(points: ScanPoints, groups: Sequence[Any],
+                   criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
+    """Give each beam that two neighbouring groups share to the side it lies on.
+
+    Split & Merge hands over a polyline whose neighbouring groups share their
+    vertex (§5.2), the point farthest from a chord. It lies on one of the two
+    walls (or between them, at a corner), and in the fit of the other side it
+    pulls the line towards itself: on a 5-point face seen from 8 m one such
+    point turns the line by degrees. The shared beam goes to the side whose
+    line, fitted without it, it is nearer to in units of its own standard
+    deviation along that line's normal; the other side drops it. Sides of
+    fewer than three points besides the corner keep it (two points give no
+    line to compare against). :func:`close_corners` later ends the two
+    segments at their lines' intersection, so the corner stays closed.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the groups' beam index arrays, in the order of first beam
+        index. ``diagnostics``: ``n_corners`` and ``corners`` (the shared beam
+        indices, sorted), ``owner_before`` (for each corner, True when the
+        earlier group in beam order kept it).
+    """
+    arrays = sorted((_indices_of(g) for g in groups), key=lambda a: (int(a[0]), int(a[-1])) if a.size else (-1, -1))
+    empty = {"n_corners": 0, "corners": np.empty(0, np.intp), "owner_before": np.empty(0, bool)}
+    if not criteria.assign_corners:
+        return StageResult(tuple(arrays), empty)
+    shared = [k for k in range(len(arrays) - 1)
+              if arrays[k].size >= 4 and arrays[k + 1].size >= 4 and arrays[k][-1] == arrays[k + 1][0]]
+    if not shared:
+        return StageResult(tuple(arrays), empty)
+    corner = np.array([int(arrays[k][-1]) for k in shared], dtype=np.intp)
+    before = _corner_offsets(points, [arrays[k][:-1] for k in shared], corner)
+    after = _corner_offsets(points, [arrays[k + 1][1:] for k in shared], corner)
+    keep_before = ~(after < before)  # a tie, or NaN from a degenerate side, leaves it where it was first
+    for k, first in zip(shared, keep_before.tolist()):
+        if first:
+            arrays[k + 1] = arrays[k + 1][1:]
+        else:
+            arrays[k] = arrays[k][:-1]
+    return StageResult(tuple(arrays), {"n_corners": len(shared), "corners": corner, "owner_before": keep_before})
+
+
+def _end_tests(points: ScanPoints, arrays: Sequence[np.ndarray], gate: MahalanobisGate) -> np.ndarray:
+    """``D^2`` of each group's first and last member against the line of the others, shape (G, 2).
+
+    Leave-one-out, from the group's sums downdated by the end point: the TLS
+    line of the other ``m = n - 1`` members, the end's residual ``d`` to it,
+    and its variance ``n^T S_e n + model_sigma^2 + v (1/m + t^2 / sum t_i^2)``,
+    the point's own variance along the normal plus the variance of the line's
+    prediction at the end's position ``t`` along it (``v``: the members' mean
+    normal variance plus ``model_sigma^2``).
+    """
+    flat, bounds = _flatten(points, arrays)
+    sizes = np.diff(bounds)
+    starts = bounds[:-1]
+    gid = np.repeat(np.arange(sizes.size), sizes)
+    P = points.xy.take(flat, axis=0)
+    n = sizes.astype(np.float64)
+    m = np.add.reduceat(P, starts, axis=0) / n[:, None]
+    q = P - m.take(gid, axis=0)
+    sxx, sxy, syy = np.add.reduceat(q.take([0, 0, 1], axis=1) * q.take([0, 1, 1], axis=1), starts, axis=0).T
+    theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+    v = np.add.reduceat(_normal_variances(points, flat, np.cos(theta).take(gid), np.sin(theta).take(gid)),
+                        starts) / n + gate.model_sigma**2
+    out = np.empty((sizes.size, 2))
+    for col, end in enumerate((starts, bounds[1:] - 1)):
+        e = q.take(end, axis=0)  # the end point about the group mean
+        k = n / (n - 1.0)
+        # Downdate: the others' mean is m - e / (n - 1); their scatter loses n/(n-1) e e^T.
+        cxx, cxy, cyy = sxx - k * e[:, 0] ** 2, sxy - k * e[:, 0] * e[:, 1], syy - k * e[:, 1] ** 2
+        th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
+        c, s = np.cos(th), np.sin(th)
+        rel = e * k[:, None]  # the end point about the others' mean
+        d = rel[:, 0] * c + rel[:, 1] * s
+        t = -rel[:, 0] * s + rel[:, 1] * c
+        stt = cxx * s * s - 2.0 * cxy * c * s + cyy * c * c
+        own = _normal_variances(points, flat.take(end), c, s) + gate.model_sigma**2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            var = own + v * (1.0 / (n - 1.0) + t * t / stt)
+            out[:, col] = d * d / var
+    return out
+
+
+def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
+              criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
+    """Drop a group's end members that do not lie on the line of the others.
+
+    Every segmenter collects points by a band or a chord test, and a band
+    around a wall catches the first point of the next wall at a corner or a
+    door jamb, a centimetre or two off the line: on a 6-point group at 4 m
+    that point turns the line by a degree. Each end member is tested against
+    the line of the group's other members (:func:`_end_tests`, chi-square
+    with one degree of freedom under ``criteria.end_gate``, at the Šidák
+    level of two tests). The worse of two failing ends leaves the group (the
+    other was tested against a line the first tilted), and both ends are
+    tested again, up to ``criteria.max_end_trim`` members per end. A group
+    keeps at least ``max(min_points, 4)`` members.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the groups' beam index arrays, in input order.
+        ``diagnostics``: ``n_trimmed`` and ``trimmed_indices`` (sorted; a beam
+        another group also holds is still in that group).
+    """
+    arrays = [_indices_of(g) for g in groups]
+    gate = criteria.end_gate
+    empty = {"n_trimmed": 0, "trimmed_indices": np.empty(0, np.intp)}
+    if gate is None or criteria.max_end_trim == 0 or not arrays:
+        return StageResult(tuple(arrays), empty)
+    from .gating import sidak_alpha
+
+    limit = float(chi2_thresholds(sidak_alpha(gate.alpha, 2), [1])[0])
+    floor = max(criteria.min_points, 4)
+    trimmed: list[int] = []
+    left = {k: [criteria.max_end_trim, criteria.max_end_trim] for k, a in enumerate(arrays) if a.size > floor}
+    while left:
+        # Only the worse failing end goes per round: a foreign point at one
+        # end tilts the line that the other end is tested against.
+        active = list(left)
+        d2 = _end_tests(points, [arrays[k] for k in active], gate)
+        for k, row in zip(active, d2.tolist()):
+            budget = left[k]
+            tests = [v if budget[e] > 0 and v > limit else -1.0 for e, v in enumerate(row)]
+            end = 0 if tests[0] >= tests[1] else 1
+            if tests[end] < 0:
+                del left[k]
+                continue
+            a = arrays[k]
+            trimmed.append(int(a[0] if end == 0 else a[-1]))
+            arrays[k] = a[1:] if end == 0 else a[:-1]
+            budget[end] -= 1
+            if arrays[k].size <= floor or budget == [0, 0]:
+                del left[k]
+    lost = np.unique(np.array(trimmed, dtype=np.intp))
+    return StageResult(tuple(arrays), {"n_trimmed": len(trimmed), "trimmed_indices": lost})
 
 
 # -- stage 3: line fits ----------------------------------------------------------
@@ -1192,6 +1374,61 @@ def _endpoints(points: ScanPoints, fitted: Sequence[FittedGroup], flat: np.ndarr
     return tuple(Segment(g.line, a[k], b[k], np.asarray(g.indices)) for k, g in enumerate(fitted))
 
 
+#: Two lines that cross at less than this make no corner: their intersection
+#: runs far along them with the noise.
+_MIN_CORNER_DEG = 10.0
+
+
+def close_corners(points: ScanPoints, segments: Sequence[Segment], corners: np.ndarray,
+                  criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
+    """End two neighbouring segments that shared a corner beam at their lines' intersection.
+
+    After :func:`assign_corners` a corner beam belongs to one side only, so
+    the other side's endpoint is the projection of its own last member, a
+    beam short of the corner. For each corner of ``corners`` whose two
+    segments follow each other in beam order (one holds the corner beam, the
+    other ends at most ``max_invalid + 1`` beams from it), both facing
+    endpoints move to the intersection of the two lines, when the lines
+    cross at 10° or more and the intersection lies no farther from the
+    corner point than its nearest neighbour in the two segments, plus three
+    standard deviations of its position. Otherwise the endpoints stay.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the segments, in input order. ``diagnostics``: ``n_closed``.
+    """
+    out = list(segments)
+    if not out or corners.size == 0:
+        return StageResult(tuple(out), {"n_closed": 0})
+    order = sorted(range(len(out)), key=lambda k: (int(out[k].indices[0]), int(out[k].indices[-1])))
+    closed = 0
+    wanted = set(corners.tolist())
+    for i, j in zip(order[:-1], order[1:]):
+        A, B = out[i], out[j]
+        a_last, b_first = int(A.indices[-1]), int(B.indices[0])
+        v = a_last if a_last in wanted else b_first if b_first in wanted else None
+        if v is None or not (0 <= b_first - a_last <= criteria.max_invalid + 1):
+            continue
+        na, nb = A.line.normal, B.line.normal
+        det = na[0] * nb[1] - na[1] * nb[0]
+        if abs(det) < np.sin(np.deg2rad(_MIN_CORNER_DEG)):
+            continue
+        x = np.linalg.solve(np.array([na, nb]), np.array([A.line.rho, B.line.rho]))
+        near = [k for k in (a_last, b_first) if k != v]
+        near += [int(A.indices[-2])] if a_last == v and A.indices.size > 1 else []
+        near += [int(B.indices[1])] if b_first == v and B.indices.size > 1 else []
+        pos = points.positions_of(np.array([v, *near]))
+        xy = points.xy.take(pos, axis=0)
+        spacing = float(np.min(np.hypot(*(xy[1:] - xy[0]).T))) if len(near) else 0.0
+        sd = float(np.sqrt(np.linalg.eigvalsh(points.cov[pos[0]]).max()))
+        if np.hypot(*(x - xy[0])) <= spacing + 3.0 * sd:
+            out[i] = Segment(A.line, A.start, x.copy(), A.indices)
+            out[j] = Segment(B.line, x.copy(), B.end, B.indices)
+            closed += 1
+    return StageResult(tuple(out), {"n_closed": closed})
+
+
 # -- stage 6: length and density ---------------------------------------------------------
 
 def check_length(segments: Sequence[Segment], criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
@@ -1267,7 +1504,9 @@ def postprocess(
     # split_gaps and drop_small on the pieces' index arrays: the same pieces
     # and diagnostics, without a PointGroup per piece.
     split = _split_gaps(points, groups, criteria, gate, as_arrays=True)
-    small = drop_small(split.items, criteria)
+    corners = assign_corners(points, split.items, criteria)
+    ends = trim_ends(points, corners.items, criteria)
+    small = drop_small(ends.items, criteria)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, small.items)
@@ -1284,7 +1523,8 @@ def postprocess(
         segments = _endpoints(points, overlaps.items, flat, bounds, criteria.extreme_search) if fitted else ()
     else:
         segments = acquire_endpoints(points, overlaps.items, criteria.extreme_search)
-    length = check_length(segments, criteria)
+    closing = close_corners(points, segments, corners.diagnostics["corners"], criteria)
+    length = check_length(closing.items, criteria)
     kept = sorted(length.items, key=lambda s: (int(s.indices[0]), int(s.indices[-1])))
     used = np.zeros(int(points.indices[-1]) + 1 if len(points) else 0, dtype=bool)
     for seg in kept:
@@ -1298,12 +1538,16 @@ def postprocess(
         "n_groups_in": len(groups),
         "n_segments": len(kept),
         "split_gaps": split.diagnostics,
+        "assign_corners": corners.diagnostics,
+        "trim_ends": ends.diagnostics,
         "drop_small": small.diagnostics,
         "split_inconsistent": consistent.diagnostics,
         "resolve_overlaps": overlaps.diagnostics,
         "merge_consistent": joined.diagnostics,
+        "close_corners": closing.diagnostics,
         "check_length": length.diagnostics,
         "removed_points": {
+            "trim_ends": gone(ends.diagnostics["trimmed_indices"]),
             "drop_small": gone(small.diagnostics["dropped_indices"]),
             "split_inconsistent": gone(consistent.diagnostics["dropped_indices"]),
             "resolve_overlaps": gone(overlaps.diagnostics["removed_indices"]),

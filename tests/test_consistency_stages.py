@@ -141,3 +141,89 @@ def test_chi2_thresholds_equal_the_single_quantiles():
         chi2_thresholds(0.05, [0, 1])
     with pytest.raises(ConfigError, match="alpha"):
         chi2_thresholds(1.5, [1])
+
+
+# -- corners and ends ----------------------------------------------------------------------
+
+CORNER = [((2.0, -3.0), (2.0, 2.0)), ((2.0, 2.0), (-3.0, 2.0))]
+
+
+def test_a_shared_corner_goes_to_its_wall_and_the_corner_stays_closed(rng):
+    from probseg.postprocess import assign_corners
+
+    pts, ids = noisy_points(CORNER, rng)
+    w0, w1 = pts.indices[ids == 0], pts.indices[ids == 1]
+    # Split & Merge style: the first beam of the second wall is both groups' vertex.
+    a, b = np.append(w0, w1[0]), w1
+    out = assign_corners(pts, [group(a), group(b)])
+    assert out.diagnostics["n_corners"] == 1
+    assert out.diagnostics["owner_before"].tolist() == [False]
+    np.testing.assert_array_equal(out.items[0], w0)
+    np.testing.assert_array_equal(out.items[1], w1)
+    result = postprocess(pts, [group(a), group(b)])
+    assert result.diagnostics["close_corners"]["n_closed"] == 1
+    first, second = result.segments
+    np.testing.assert_allclose(first.end, second.start)
+    # The corner is the lines' intersection, within a few cm of the true (2, 2).
+    assert np.hypot(*(first.end - [2.0, 2.0])) < 0.03
+    for seg in result.segments:
+        np.testing.assert_allclose(seg.line.residual(np.stack((seg.start, seg.end))), 0.0, atol=1e-9)
+    # Off: the beam stays in both, the endpoints are projections.
+    off = postprocess(pts, [group(a), group(b)], criteria=SegmentCriteria(assign_corners=False, end_gate=None))
+    assert off.segments[0].indices[-1] == off.segments[1].indices[0] == w1[0]
+    assert off.diagnostics["close_corners"]["n_closed"] == 0
+
+
+def test_nearly_collinear_neighbours_are_not_closed_at_a_far_intersection(rng):
+    from probseg.postprocess import close_corners
+
+    # A 4° bend: the lines meet, but less than 10° apart.
+    walls = [((3.0, -3.0), (3.0, 0.0)), ((3.0, 0.0), (3.0 - 3.0 * np.sin(np.deg2rad(4)), 3.0))]
+    pts, ids = noisy_points(walls, rng)
+    w0, w1 = pts.indices[ids == 0], pts.indices[ids == 1]
+    segs = postprocess(pts, [group(w0), group(w1)], criteria=SegmentCriteria(consistency_gate=None)).segments
+    out = close_corners(pts, segs, np.array([w1[0]]))
+    assert out.diagnostics["n_closed"] == 0
+    assert all(a is b for a, b in zip(out.items, segs))
+
+
+def test_an_end_point_of_the_next_wall_is_trimmed(rng):
+    from probseg.postprocess import trim_ends
+
+    pts, ids = noisy_points(CORNER, rng)
+    w0, w1 = pts.indices[ids == 0], pts.indices[ids == 1]
+    # A band around the first wall caught the second wall's first two beams.
+    caught = np.concatenate((w0[-10:], w1[:2]))
+    out = trim_ends(pts, [group(caught)])
+    assert out.diagnostics["n_trimmed"] == 2
+    np.testing.assert_array_equal(out.items[0], w0[-10:])
+    np.testing.assert_array_equal(out.diagnostics["trimmed_indices"], w1[:2])
+    # max_end_trim bounds it; None switches it off.
+    assert trim_ends(pts, [group(caught)], SegmentCriteria(max_end_trim=1)).diagnostics["n_trimmed"] == 1
+    assert trim_ends(pts, [group(caught)], SegmentCriteria(end_gate=None)).diagnostics["n_trimmed"] == 0
+
+
+def test_clean_wall_ends_are_rarely_trimmed(rng):
+    from probseg.postprocess import trim_ends
+
+    # 300 walls, 600 ends, each tested at the Šidák level of 0.001 per group:
+    # about 0.3 trims expected.
+    trims = 0
+    for _ in range(300):
+        rho, theta = rng.uniform(1.0, 7.0), rng.uniform(-0.6, 0.6)
+        n = np.array([np.cos(theta), np.sin(theta)])
+        foot, direction = rho * n, np.array([-n[1], n[0]])
+        length = rng.uniform(0.3, 3.0)
+        a, b = foot - length * direction, foot + length * direction
+        pts, ids = noisy_points([(tuple(a), tuple(b))], rng)
+        members = pts.indices[ids == 0]
+        if members.size < 6:
+            continue
+        trims += trim_ends(pts, [group(members)]).diagnostics["n_trimmed"]
+    assert trims <= 4
+
+
+@pytest.mark.parametrize("kwargs", [{"end_gate": EuclideanGate(0.01)}, {"max_end_trim": -1}, {"max_end_trim": 1.5}])
+def test_end_criteria_validation(kwargs):
+    with pytest.raises(ConfigError, match="SegmentCriteria"):
+        SegmentCriteria(**kwargs)

@@ -239,9 +239,18 @@ def test_a_shared_corner_point_is_not_an_overlap():
     A, B = fitted(pts, np.append(w0, shared)), fitted(pts, w1)
     out = resolve_overlaps(pts, [A, B])
     assert out.diagnostics["merged"] + out.diagnostics["cut"] + out.diagnostics["erased"] == 0
-    result = postprocess(pts, [group(A.indices), group(B.indices)])
+    thesis = SegmentCriteria(assign_corners=False, end_gate=None)
+    result = postprocess(pts, [group(A.indices), group(B.indices)], thesis)
     assert len(result.segments) == 2
     assert result.segments[0].indices[-1] == shared == result.segments[1].indices[0]
+    # By default the shared beam goes to the wall it lies on (y = 2, the second),
+    # and both segments end at the corner their lines make.
+    result = postprocess(pts, [group(A.indices), group(B.indices)])
+    assert result.diagnostics["assign_corners"]["n_corners"] == 1
+    np.testing.assert_array_equal(result.segments[0].indices, w0)
+    np.testing.assert_array_equal(result.segments[1].indices, w1)
+    np.testing.assert_allclose(result.segments[0].end, [2.0, 2.0], atol=1e-9)
+    np.testing.assert_allclose(result.segments[1].start, [2.0, 2.0], atol=1e-9)
 
 
 # -- acquire_endpoints ---------------------------------------------------------------------
