@@ -1,11 +1,13 @@
-"""What the fit-consistency stages cost, against the pipeline without them.
+"""What the postprocessing stages beyond the thesis cost, against the chain without them.
 
 Runs :func:`probseg.pipeline.segment` for every method (each stage's
 Euclidean default) on the 361-beam ``csail`` log, once with the default
-``SegmentCriteria`` (``split_inconsistent`` and ``merge_consistent`` on) and
-once with ``SegmentCriteria(consistency_gate=None)`` (the baseline),
-interleaved scan by scan in one process. Prints the median ms per scan of
-both, their ratio, and the splits and merges per scan.
+``SegmentCriteria`` (``assign_corners``, ``trim_ends``,
+``split_inconsistent``, ``merge_consistent`` and ``close_corners`` on) and
+once with ``SegmentCriteria(consistency_gate=None, end_gate=None,
+assign_corners=False)``, the thesis's chain (the baseline), interleaved scan
+by scan in one process. Prints the median ms per scan of both, their ratio,
+and the trims, splits and merges per scan.
 
 Run: ``python benchmarks/consistency_stages.py [--scans N] [--single-thread]``.
 """
@@ -40,13 +42,14 @@ def main() -> None:
     if not log.exists():
         raise SystemExit(f"skipped: {log} not found (the recorded logs live in ../shared/data)")
     scans = [f.scan for f in load_frames(log, args.scans)]
-    configs = {"baseline": SegmentCriteria(consistency_gate=None), "default": SegmentCriteria()}
+    configs = {"baseline": SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False),
+               "default": SegmentCriteria()}
     print(f"csail, {len(scans)} scans, median ms per scan\n")
-    print("| method | without the stages | with them | ratio | splits / scan | merges / scan |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| method | without the stages | with them | ratio | trims / scan | splits / scan | merges / scan |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for method in METHODS:
         times: dict[str, list[float]] = {k: [] for k in configs}
-        splits = merges = 0
+        splits = merges = trims = 0
         for scan in scans[:3]:  # warm-up
             for crit in configs.values():
                 segment(scan, method, criteria=crit, rng=np.random.default_rng(0))
@@ -59,9 +62,10 @@ def main() -> None:
                     post = r.diagnostics["postprocess"]
                     splits += post["split_inconsistent"]["n_splits"]
                     merges += post["merge_consistent"]["n_merged"]
+                    trims += post["trim_ends"]["n_trimmed"]
         base, new = (1e3 * float(np.median(times[k])) for k in ("baseline", "default"))
-        print(f"| {method} | {base:.2f} | {new:.2f} | {new / base:.2f} | {splits / len(scans):.2f} | "
-              f"{merges / len(scans):.2f} |")
+        print(f"| {method} | {base:.2f} | {new:.2f} | {new / base:.2f} | {trims / len(scans):.2f} | "
+              f"{splits / len(scans):.2f} | {merges / len(scans):.2f} |")
 
 
 if __name__ == "__main__":

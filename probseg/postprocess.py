@@ -4,16 +4,22 @@ Every segmenter hands its point groups to the same chain of small stages:
 
 1. :func:`split_gaps` splits a group at a distance gap (a door) or at more
    than ``max_invalid`` missing beam indices (§6.1);
-2. :func:`drop_small` drops groups with fewer than ``min_points`` (§6.1);
-3. :func:`fit_groups` fits each group's line with its covariance, by total
-   least squares or the EIF (§6.2), and :func:`split_inconsistent` splits a
-   group whose residuals its points' covariances cannot explain (a fit
-   across a corner or a step; beyond the thesis);
-4. :func:`resolve_overlaps` merges, cuts or erases groups whose beam-index
+2. :func:`assign_corners` gives a beam two neighbouring groups share to the
+   side it lies on, and :func:`trim_ends` drops end members off the line of
+   the others (beyond the thesis);
+3. :func:`drop_small` drops groups with fewer than ``min_points`` (§6.1);
+4. :func:`split_inconsistent` splits a group whose residuals its points'
+   covariances cannot explain, and :func:`merge_consistent` joins
+   neighbours that one line explains (beyond the thesis);
+5. :func:`fit_groups` fits each group's line with its covariance, by total
+   least squares or the EIF (§6.2);
+6. :func:`resolve_overlaps` merges, cuts or erases groups whose beam-index
    ranges overlap (§6.3);
-5. :func:`acquire_endpoints` turns each fitted group into a segment whose
-   endpoints are the projections of its extreme members (§6.4);
-6. :func:`check_length` drops segments that are too short or too sparse (§6.5).
+7. :func:`acquire_endpoints` turns each fitted group into a segment whose
+   endpoints are the projections of its extreme members (§6.4), and
+   :func:`close_corners` ends the two sides of an assigned corner at their
+   lines' intersection;
+8. :func:`check_length` drops segments that are too short or too sparse (§6.5).
 
 :func:`postprocess` chains them. Each stage that removes something says what
 it removed in its diagnostics; nothing is dropped silently.
@@ -744,7 +750,7 @@ def _fit_located(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, metho
     return tuple(FittedGroup(idx[lo:hi], line) for lo, hi, line in zip(b[:-1], b[1:], lines))
 
 
-# -- stage 3b: fit consistency ------------------------------------------------------
+# -- stage 3b: fit consistency (before the one fit of all groups) -------------------
 
 def _normal_variances(points: ScanPoints, pos: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Each member's variance along its line's normal ``(c, s)``: ``n^T S n``."""
@@ -832,51 +838,62 @@ def _two_line_break(xy: np.ndarray) -> int:
     return int(np.argmin(cost)) + 2
 
 
-def split_inconsistent(
-    points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
-    fit: str = "tls",
-) -> StageResult:
-    """Split fitted groups whose residuals their points' noise cannot explain.
+def _sized(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    """The group bounds of ``arrays`` laid end to end (as :func:`_flatten` returns them)."""
+    bounds = np.zeros(len(arrays) + 1, dtype=np.intp)
+    np.cumsum([a.size for a in arrays], out=bounds[1:])
+    return bounds
+
+
+def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
+                       criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
+    """Split groups whose residuals their points' noise cannot explain.
 
     A segmenter's gate decides group by group, point by point; a group can
     pass it and still not be one line: a run across a 10 cm door recess, or
     a corner seen at grazing incidence, stays within an 8 cm split threshold
     but leaves residuals of several centimetres that a 5 mm sensor cannot
     produce. The test (:func:`_consistency_ratio`) is the chi-square test of
-    the normalised residual sum with ``n - 2`` degrees of freedom under
-    ``criteria.consistency_gate``. A failing group is cut at the point where
-    two lines fit it best (:func:`_two_line_break`), each piece refitted and
-    tested again, until every piece passes or has fewer than
-    ``criteria.min_points`` members; those are dropped and reported. The
-    pieces of one round are fitted and tested together.
+    the normalised residual sum about the group's TLS line with ``n - 2``
+    degrees of freedom under ``criteria.consistency_gate``. A failing group
+    is cut at the point where two lines fit it best
+    (:func:`_two_line_break`), and the pieces are tested again, one round
+    for all of them, until every piece passes or has fewer than
+    ``criteria.min_points`` members; those are dropped and reported.
 
     Not in the thesis: it applies the covariances of §3.3 to the groups of
-    every segmenter, whatever gate the segmenter used.
+    every segmenter, whatever gate the segmenter used. It needs no fitted
+    covariance, so the chain runs it before the one fit of all groups.
+
+    Parameters
+    ----------
+    points : ScanPoints
+    groups : sequence of PointGroup, FittedGroup or index arrays
+    criteria : SegmentCriteria
 
     Returns
     -------
     StageResult
-        ``items``: the fitted groups sorted by first beam index.
+        ``items``: the groups' beam index arrays sorted by first beam index.
         ``diagnostics``: ``n_inconsistent`` groups, ``n_splits``,
         ``split_after`` (the beam index ending the first piece of every cut,
         sorted), ``dropped_indices`` (members of pieces below ``min_points``,
         sorted).
     """
-    _check_fit(fit)
     gate = criteria.consistency_gate
+    arrays = [_indices_of(g) for g in groups]
     empty = {"n_inconsistent": 0, "n_splits": 0, "split_after": [], "dropped_indices": np.empty(0, np.intp)}
-    if gate is None or not fitted:
-        return StageResult(tuple(fitted), empty)
-    flat, bounds = _flatten(points, fitted)
+    if gate is None or not arrays:
+        return StageResult(tuple(arrays), empty)
+    flat, bounds = _flatten(points, arrays)
     bad = _consistency_ratio(points, flat, bounds, gate) > 1.0
     if not bad.any():
-        return StageResult(tuple(fitted), empty)
+        return StageResult(tuple(arrays), empty)
     b = bounds.tolist()
-    out = [g for g, failed in zip(fitted, bad.tolist()) if not failed]
+    out = [a for a, failed in zip(arrays, bad.tolist()) if not failed]
     failing = [flat[b[k]:b[k + 1]] for k in np.flatnonzero(bad).tolist()]
     cuts: list[int] = []
     dropped: list[np.ndarray] = []
-    passed: list[np.ndarray] = []
     while failing:
         pieces = []
         for pos in failing:
@@ -889,16 +906,10 @@ def split_inconsistent(
                 (pieces if part.size >= criteria.min_points else dropped).append(part)
         if not pieces:
             break
-        p_flat, p_bounds = np.concatenate(pieces), np.zeros(len(pieces) + 1, dtype=np.intp)
-        np.cumsum([p.size for p in pieces], out=p_bounds[1:])
-        again = (_consistency_ratio(points, p_flat, p_bounds, gate) > 1.0).tolist()
-        passed.extend(p for p, failed in zip(pieces, again) if not failed)
+        again = (_consistency_ratio(points, np.concatenate(pieces), _sized(pieces), gate) > 1.0).tolist()
+        out.extend(points.indices.take(p) for p, failed in zip(pieces, again) if not failed)
         failing = [p for p, failed in zip(pieces, again) if failed]
-    if passed:
-        p_flat, p_bounds = np.concatenate(passed), np.zeros(len(passed) + 1, dtype=np.intp)
-        np.cumsum([p.size for p in passed], out=p_bounds[1:])
-        out.extend(_fit_located(points, p_flat, p_bounds, fit))
-    out.sort(key=lambda g: (int(g.indices[0]), int(g.indices[-1])))
+    out.sort(key=lambda a: (int(a[0]), int(a[-1])))
     lost = np.unique(points.indices.take(np.concatenate(dropped))) if dropped else np.empty(0, np.intp)
     return StageResult(tuple(out), {"n_inconsistent": int(bad.sum()), "n_splits": len(cuts),
                                     "split_after": sorted(cuts), "dropped_indices": lost})
@@ -908,12 +919,11 @@ def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Se
                     criteria: SegmentCriteria, gate: Gate) -> np.ndarray:
     """For each ``i`` in ``which``: whether group ``i + 1`` continues group ``i`` in beam order.
 
-    ``members`` are the groups' sorted beam indices.
-
-    They may share their end beam (a Split & Merge corner) but not more, at
-    most ``criteria.max_invalid`` beams may be missing between them, and
-    their facing end points must pass the gap test of :func:`split_gaps`
-    (one batched call for all pairs).
+    ``members`` are the groups' sorted beam indices. They may share their end
+    beam (a Split & Merge corner) but not more, at most
+    ``criteria.max_invalid`` beams may be missing between them, and their
+    facing end points must pass the gap test of :func:`split_gaps` (one
+    batched call for all pairs).
     """
     last = np.array([int(members[i][-1]) for i in which], dtype=np.intp)
     first = np.array([int(members[i + 1][0]) for i in which], dtype=np.intp)
@@ -926,36 +936,13 @@ def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Se
     return ok
 
 
-#: Directions further apart than this, and than 5 σ of their difference, are
-#: not tested for one line (a cheap first cut: such a union always fails).
-_MAX_MERGE_TURN = float(np.deg2rad(20.0))
-
-
-def _could_be_one_line(groups: Sequence[Any], which: Sequence[int]) -> np.ndarray:
-    """For each ``i`` in ``which``: whether groups ``i`` and ``i + 1`` point in compatible directions.
-
-    Only fitted groups are compared (a union made in this stage has no line
-    yet and is always tested); directions are compared modulo π.
-    """
-    out = np.ones(len(which), dtype=bool)
-    for k, i in enumerate(which):
-        a, b = groups[i], groups[i + 1]
-        if isinstance(a, FittedGroup) and isinstance(b, FittedGroup):
-            turn = abs(float(np.angle(np.exp(2j * (a.line.theta - b.line.theta))))) / 2.0
-            spread = 5.0 * float(np.sqrt(max(a.line.cov[1, 1] + b.line.cov[1, 1], 0.0)))
-            out[k] = turn <= max(_MAX_MERGE_TURN, spread)
-    return out
-
-
 def _union_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The sorted union of two sorted index arrays where ``b`` starts at or after ``a``'s end."""
     return np.concatenate((a, b[1:])) if b[0] == a[-1] else np.concatenate((a, b))
 
 
-def merge_consistent(
-    points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
-    gate: Gate | None = None, fit: str = "tls",
-) -> StageResult:
+def merge_consistent(points: ScanPoints, groups: Sequence[Any], criteria: SegmentCriteria = SegmentCriteria(),
+                     gate: Gate | None = None) -> StageResult:
     """Merge neighbouring groups that the fit-consistency test takes for one line.
 
     The counterpart of :func:`split_inconsistent`. A segmenter can cut one
@@ -964,65 +951,73 @@ def merge_consistent(
     beyond 8 cm), RANSAC and Hough when an inlier band misses a few points.
     Two groups that follow each other in beam order, with no gap that
     :func:`split_gaps` would cut (``gate``, else ``criteria.gap_gate``) and
-    sharing at most their end beam, are merged when their union passes the
-    chi-square test of ``criteria.consistency_gate`` (see
-    :func:`split_inconsistent`). Like the merge of Split & Merge (§5.2), the
-    pair that fits best (the smallest ratio of the statistic to its
-    quantile) merges first; the merges run in rounds (each group in at
-    most one merge per round), after which the pairs around the new unions
-    are scored again, until no pair passes.
+    sharing at most their end beam, are merged when
+
+    * their union passes the test of :func:`split_inconsistent`, and
+    * the test of one line against two lines meeting at the junction (a Chow
+      test at a known break point, far more powerful against a kink):
+      ``T_union - T_A - T_B <= chi2_2(1 - alpha)``, with the ``T`` of
+      :func:`_residual_sums` under ``criteria.consistency_gate``.
+
+    Like the merge of Split & Merge (§5.2), the pair that fits best (the
+    larger of its two statistic-to-quantile ratios smallest) merges first;
+    the merges run in rounds (each group in at most one merge per round),
+    after which the pairs around the new unions are scored again, until no
+    pair passes.
+
+    Parameters
+    ----------
+    points : ScanPoints
+    groups : sequence of PointGroup, FittedGroup or index arrays
+    criteria : SegmentCriteria
+    gate : Gate, optional
+        Replaces ``criteria.gap_gate`` in the gap test.
 
     Returns
     -------
     StageResult
-        ``items``: the fitted groups sorted by first beam index.
+        ``items``: the groups' beam index arrays sorted by first beam index.
         ``diagnostics``: ``n_merged``, ``merged_ranges`` (the first and last
-        beam of every union).
+        beam of every union, sorted).
     """
-    _check_fit(fit)
     consistency = criteria.consistency_gate
-    groups: list[Any] = sorted(fitted, key=lambda g: (int(g.indices[0]), int(g.indices[-1])))
+    members = sorted((_indices_of(g) for g in groups), key=lambda a: (int(a[0]), int(a[-1])))
     empty = {"n_merged": 0, "merged_ranges": []}
-    if consistency is None or len(groups) < 2:
-        return StageResult(tuple(groups), empty)
+    if consistency is None or len(members) < 2:
+        return StageResult(tuple(members), empty)
     gap_gate = criteria.gap_gate if gate is None else gate
-    # A merged union stays a bare index array until the end, where all of them
-    # are fitted in one batch: only the test needs a line before that.
-    members = [g.indices for g in groups]
+    kink_limit = float(chi2_thresholds(consistency.alpha, [2])[0])
+    # Each group's own statistic, kept up to date through the merges.
+    flat, bounds = _flatten(points, members)
+    own = _residual_sums(points, flat, bounds, consistency).tolist()
 
-    def score(which: list[int]) -> list[tuple[float, np.ndarray | None]]:
-        """(ratio, union indices) of group ``i`` with group ``i + 1``; inf when not adjacent."""
-        out: list[tuple[float, np.ndarray | None]] = [(np.inf, None)] * len(which)
+    def score(which: list[int]) -> list[tuple[float, np.ndarray | None, float]]:
+        """(ratio, union indices, union T) of group ``i`` with ``i + 1``; inf when not adjacent."""
+        out: list[tuple[float, np.ndarray | None, float]] = [(np.inf, None, np.nan)] * len(which)
         if not which:
             return out
-        ok = _adjacent_pairs(points, members, which, criteria, gap_gate)
-        ok &= _could_be_one_line(groups, which)
-        todo = np.flatnonzero(ok).tolist()
+        todo = np.flatnonzero(_adjacent_pairs(points, members, which, criteria, gap_gate)).tolist()
         if todo:
-            pairs = [(members[which[t]], members[which[t] + 1]) for t in todo]
-            unions = [_union_of(a, b) for a, b in pairs]
-            flat, bounds = _flatten(points, unions)
-            sizes = np.diff(bounds)
-            T_union = _residual_sums(points, flat, bounds, consistency)
-            # The two sides about their own lines, for the test of one line
-            # against two lines meeting at the junction.
-            flat2, bounds2 = _flatten(points, [p for pair in pairs for p in pair])
-            T_sides = _residual_sums(points, flat2, bounds2, consistency).reshape(-1, 2).sum(axis=1)
+            unions = [_union_of(members[which[t]], members[which[t] + 1]) for t in todo]
+            u_flat, u_bounds = _flatten(points, unions)
+            sizes = np.diff(u_bounds)
+            T_union = _residual_sums(points, u_flat, u_bounds, consistency)
+            T_sides = np.array([own[which[t]] + own[which[t] + 1] for t in todo])
             with np.errstate(divide="ignore", invalid="ignore"):
                 whole = T_union / chi2_thresholds(consistency.alpha, np.maximum(sizes - 2, 1))
-                kink = np.maximum(T_union - T_sides, 0.0) / chi2_thresholds(consistency.alpha, [2])[0]
+                kink = np.maximum(T_union - T_sides, 0.0) / kink_limit
             ratio = np.where(np.isnan(whole) | np.isnan(kink), np.inf, np.maximum(whole, kink))
-            for t, r, u in zip(todo, ratio.tolist(), unions):
-                out[t] = (r, u)
+            for t, r, u, T in zip(todo, ratio.tolist(), unions, T_union.tolist()):
+                out[t] = (r, u, T)
         return out
 
-    ranked = score(list(range(len(groups) - 1)))
+    ranked = score(list(range(len(members) - 1)))
     merged_ranges: list[tuple[int, int]] = []
     while True:
         # One round merges, best first, every passing pair whose groups no
         # better pair of the round has taken; then the pairs around the new
         # unions are scored again, all in one batch.
-        order = sorted((r, i) for i, (r, _) in enumerate(ranked) if r <= 1.0)
+        order = sorted((r, i) for i, (r, _, _) in enumerate(ranked) if r <= 1.0)
         if not order:
             break
         taken: set[int] = set()
@@ -1032,22 +1027,18 @@ def merge_consistent(
                 taken.update((i, i + 1))
                 chosen.append(i)
         for i in sorted(chosen, reverse=True):  # from the end, so the earlier positions stay valid
-            union = ranked[i][1]
-            groups[i : i + 2] = [union]
+            _, union, T = ranked[i]
             members[i : i + 2] = [union]
+            own[i : i + 2] = [T]
             merged_ranges.append((int(union[0]), int(union[-1])))
             del ranked[i]
         # Position of each union now: chosen pairs before it each removed one group.
         at = [i - k for k, i in enumerate(sorted(chosen))]
-        near = sorted({k for i in at for k in (i - 1, i) if 0 <= k < len(groups) - 1})
+        near = sorted({k for i in at for k in (i - 1, i) if 0 <= k < len(members) - 1})
         for k, v in zip(near, score(near)):
             ranked[k] = v
     merged_ranges.sort()
-    bare = [k for k, g in enumerate(groups) if not isinstance(g, FittedGroup)]
-    if bare:
-        for k, g in zip(bare, fit_groups(points, [groups[k] for k in bare], fit)):
-            groups[k] = g
-    return StageResult(tuple(groups), {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
+    return StageResult(tuple(members), {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
 
 
 # -- stage 4: overlaps -------------------------------------------------------------
@@ -1475,9 +1466,10 @@ def postprocess(
 ) -> PostprocessResult:
     """Turn a segmenter's point groups into checked segments (thesis §6).
 
-    Runs :func:`split_gaps`, :func:`drop_small`, :func:`fit_groups`,
-    :func:`split_inconsistent`, :func:`resolve_overlaps`, :func:`acquire_endpoints` and
-    :func:`check_length` in that order.
+    Runs :func:`split_gaps`, :func:`assign_corners`, :func:`trim_ends`,
+    :func:`drop_small`, :func:`split_inconsistent`, :func:`merge_consistent`,
+    :func:`fit_groups`, :func:`resolve_overlaps`, :func:`acquire_endpoints`,
+    :func:`close_corners` and :func:`check_length` in that order.
 
     Parameters
     ----------
@@ -1507,18 +1499,13 @@ def postprocess(
     corners = assign_corners(points, split.items, criteria)
     ends = trim_ends(points, corners.items, criteria)
     small = drop_small(ends.items, criteria)
+    consistent = split_inconsistent(points, small.items, criteria)
+    joined = merge_consistent(points, consistent.items, criteria, gate)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
-    flat, bounds = _flatten(points, small.items)
+    flat, bounds = _flatten(points, joined.items)
     fitted = _fit_located(points, flat, bounds, fit)
-    consistent = split_inconsistent(points, fitted, criteria, fit)
-    if consistent.diagnostics["n_splits"]:
-        fitted = consistent.items
-        flat, bounds = _flatten(points, fitted)
     overlaps = resolve_overlaps(points, fitted, criteria, gate, fit)
-    joined = merge_consistent(points, overlaps.items, criteria, gate, fit)
-    if joined.diagnostics["n_merged"]:
-        overlaps = StageResult(joined.items, overlaps.diagnostics)
     if len(overlaps.items) == len(fitted) and all(a is b for a, b in zip(overlaps.items, fitted)):
         segments = _endpoints(points, overlaps.items, flat, bounds, criteria.extreme_search) if fitted else ()
     else:

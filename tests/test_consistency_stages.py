@@ -46,19 +46,19 @@ def test_a_group_across_a_recess_is_split_at_its_steps(rng):
     # 0.08 m would keep the group whole.
     line = fit_groups(pts, [group(whole)])[0].line
     assert np.abs(line.residual(pts.xy[np.isin(pts.indices, whole)])).max() < 0.08
-    out = split_inconsistent(pts, fit_groups(pts, [group(whole)]))
+    out = split_inconsistent(pts, [group(whole)])
     d = out.diagnostics
     assert d["n_inconsistent"] == 1 and d["n_splits"] >= 2
     # The pieces are the wall, the recess back and the wall again, each on its true line.
-    long_pieces = [g for g in out.items if len(g) >= 20]
+    long_pieces = fit_groups(pts, [group(a) for a in out.items if a.size >= 20])
     assert len(long_pieces) == 3
     truths = [(3.0, 0.0), (3.1, 0.0), (3.0, 0.0)]
     for g, (rho, theta) in zip(long_pieces, truths):
         assert within_3_sigma(g.line, rho, theta), (g.indices[[0, -1]], g.line)
-    firsts = [int(g.indices[0]) for g in out.items]
+    firsts = [int(a[0]) for a in out.items]
     assert firsts == sorted(firsts)
     # Every beam is in a piece or reported.
-    kept = np.concatenate([g.indices for g in out.items])
+    kept = np.concatenate(out.items)
     np.testing.assert_array_equal(np.union1d(kept, d["dropped_indices"]), whole)
 
 
@@ -73,7 +73,7 @@ def test_straight_walls_are_rarely_split(rng):
         a, b = foot - 2.0 * direction, foot + 2.0 * direction
         pts, ids = noisy_points([(tuple(a), tuple(b))], rng)
         members = pts.indices[ids == 0]
-        out = split_inconsistent(pts, fit_groups(pts, [group(members)]))
+        out = split_inconsistent(pts, [group(members)])
         splits += out.diagnostics["n_inconsistent"]
     assert splits <= 4
 
@@ -90,23 +90,23 @@ def test_one_wall_cut_into_pieces_is_merged_back(rng):
     pieces = np.array_split(members, 4)
     # A shared end beam (Split & Merge) between the first two, plain adjacency otherwise.
     pieces[1] = np.concatenate(([pieces[0][-1]], pieces[1]))
-    out = merge_consistent(pts, fit_groups(pts, [group(p) for p in pieces]))
+    out = merge_consistent(pts, [group(p) for p in pieces])
     assert out.diagnostics["n_merged"] == 3 and len(out.items) == 1
-    np.testing.assert_array_equal(out.items[0].indices, members)
-    assert within_3_sigma(out.items[0].line, 2.0, 0.0)
+    np.testing.assert_array_equal(out.items[0], members)
+    assert within_3_sigma(fit_groups(pts, [group(out.items[0])])[0].line, 2.0, 0.0)
 
 
 def test_a_corner_and_a_gap_are_not_merged(rng):
     corner = [((2.0, -3.0), (2.0, 2.0)), ((2.0, 2.0), (-3.0, 2.0))]
     pts, ids = noisy_points(corner, rng)
     sides = [group(pts.indices[ids == w]) for w in (0, 1)]
-    out = merge_consistent(pts, fit_groups(pts, sides))
+    out = merge_consistent(pts, sides)
     assert out.diagnostics["n_merged"] == 0 and len(out.items) == 2
     # One wall, but the pieces lie 6 beams apart: more than max_invalid = 2 missing.
     pts, ids = noisy_points([((2.0, -3.0), (2.0, 3.0))], rng)
     members = pts.indices[ids == 0]
     a, b = members[:80], members[86:]
-    out = merge_consistent(pts, fit_groups(pts, [group(a), group(b)]))
+    out = merge_consistent(pts, [group(a), group(b)])
     assert out.diagnostics["n_merged"] == 0
 
 
