@@ -87,12 +87,15 @@ def _truth_rates(results: Sequence[Any], truths: Sequence[Any]) -> Any:
 
     A segment is false only when it matches no true wall at all, so a correct
     segment on a short wall is not a false positive just because that wall is
-    too small to count for the TP rate.
+    too small to count for the TP rate. Matching as in the issue #4
+    acceptance test: within 5 cm / 2°, or inside the segment's own 3σ ellipse.
     """
     from .evaluate import accumulate, truth_metrics
+    from .evaluate.experiments import TRUTH_COVARIANCE_ALPHA
 
     return accumulate(
-        truth_metrics(r.segments, t.segments, min_length=MIN_WALL_LENGTH, min_hits=MIN_WALL_HITS)
+        truth_metrics(r.segments, t.segments, min_length=MIN_WALL_LENGTH, min_hits=MIN_WALL_HITS,
+                      covariance_alpha=TRUTH_COVARIANCE_ALPHA)
         for r, t in zip(results, truths)
     )
 

@@ -14,7 +14,7 @@ from probseg.evaluate.figures import save_figure
 from probseg.evaluate.tables import Table
 
 QUALITY = ("segments_per_scan", "used_points", "ray_rmse", "ray_f", "vertices")
-TRUTH = ("tp_rate", "fp_rate", "phantom_rate", "clutter_rate", "fragments_per_wall", "length_recovered", "endpoint_error", "sigma_drho", "sigma_dtheta_deg",
+TRUTH = ("tp_rate", "fp_rate", "tp_rate_3sigma", "fp_rate_3sigma", "phantom_rate", "clutter_rate", "fragments_per_wall", "length_recovered", "endpoint_error", "sigma_drho", "sigma_dtheta_deg",
          "mean_nees", "coverage95")
 TIMES = ("preprocess_ms", "segment_ms", "postprocess_ms", "total_ms")
 

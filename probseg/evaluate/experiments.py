@@ -57,6 +57,10 @@ METHODS = ("split_merge", "ransac", "split_ransac", "hough_revote", "hough_neigh
 #: false positives.
 TRUTH_MIN_LENGTH = 0.5
 TRUTH_MIN_HITS = 10
+#: The noise-aware tolerance of the ``*_3sigma`` columns and of the issue #4
+#: acceptance test: a segment also matches a wall inside its own 3σ ellipse
+#: (two-sided 3σ tail, NEES <= 11.8); see ``match_segments(covariance_alpha=)``.
+TRUTH_COVARIANCE_ALPHA = 0.0027
 
 #: The gate the experiments call "mahalanobis": the pipeline's shortcut.
 MAHALANOBIS = "mahalanobis"
@@ -102,16 +106,21 @@ def score_results(frames: Sequence[Frame], results: Sequence[Any]) -> dict[str, 
     row["vertices"] = agg.get("vertices_mean", float("nan"))
     with_truth = [(f, r) for f, r in zip(frames, results) if f.truth is not None]
     if with_truth:
-        parts, clutter, extracted = [], 0, 0
+        parts, aware, clutter, extracted = [], [], 0, 0
         for f, r in with_truth:
             walls, n_clutter = split_clutter(r.segments, f.truth)
             clutter += n_clutter
             extracted += r.n_segments
             parts.append(truth_metrics(walls, f.truth.segments, min_length=TRUTH_MIN_LENGTH, min_hits=TRUTH_MIN_HITS))
+            aware.append(truth_metrics(walls, f.truth.segments, min_length=TRUTH_MIN_LENGTH, min_hits=TRUTH_MIN_HITS,
+                                       covariance_alpha=TRUTH_COVARIANCE_ALPHA))
         m = TruthMetrics.combine(parts)
+        m3 = TruthMetrics.combine(aware)
         row.update(
             tp_rate=m.tp_rate,
             fp_rate=m.fp_rate,
+            tp_rate_3sigma=m3.tp_rate,
+            fp_rate_3sigma=m3.fp_rate,
             phantom_rate=m.phantom_rate,
             clutter_rate=clutter / extracted if extracted else float("nan"),
             fragments_per_wall=m.fragments_per_wall,
