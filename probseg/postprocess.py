@@ -32,6 +32,7 @@ one ``searchsorted`` for all groups at once.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -592,8 +593,8 @@ def assign_corners(points: ScanPoints, groups: Sequence[Any],
     if not shared:
         return StageResult(tuple(arrays), empty)
     corner = np.array([int(arrays[k][-1]) for k in shared], dtype=np.intp)
-    before = _corner_offsets(points, [arrays[k][:-1] for k in shared], corner)
-    after = _corner_offsets(points, [arrays[k + 1][1:] for k in shared], corner)
+    sides = [arrays[k][:-1] for k in shared] + [arrays[k + 1][1:] for k in shared]
+    before, after = np.split(_corner_offsets(points, sides, np.tile(corner, 2)), 2)
     keep_before = ~(after < before)  # a tie, or NaN from a degenerate side, leaves it where it was first
     for k, first in zip(shared, keep_before.tolist()):
         if first:
@@ -801,14 +802,16 @@ def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gat
         return np.add.reduceat(d * d / var, bounds[:-1])
 
 
-def _consistency_ratio(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate) -> np.ndarray:
+def _consistency_ratio(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate,
+                       T: np.ndarray | None = None) -> np.ndarray:
     """The fit-consistency statistic of each group over its quantile; above 1 fails.
 
-    ``T / chi2_{n-2}(1 - alpha)`` with ``T`` of :func:`_residual_sums`; 0 for
-    groups of two points, inf for a group that has no line.
+    ``T / chi2_{n-2}(1 - alpha)`` with ``T`` of :func:`_residual_sums` (given,
+    or computed); 0 for groups of two points, inf for a group that has no line.
     """
     sizes = np.diff(bounds)
-    T = _residual_sums(points, flat, bounds, gate)
+    if T is None:
+        T = _residual_sums(points, flat, bounds, gate)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = T / chi2_thresholds(gate.alpha, np.maximum(sizes - 2, 1))
     return np.where(sizes > 2, np.where(np.isnan(ratio), np.inf, ratio), 0.0)
@@ -880,17 +883,23 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
         sorted), ``dropped_indices`` (members of pieces below ``min_points``,
         sorted).
     """
+    return _split_inconsistent(points, [_indices_of(g) for g in groups], criteria)[0]
+
+
+def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
+                        criteria: SegmentCriteria) -> tuple[StageResult, list[float] | None]:
+    """:func:`split_inconsistent` on index arrays, with each output group's ``T`` (None when off)."""
     gate = criteria.consistency_gate
-    arrays = [_indices_of(g) for g in groups]
     empty = {"n_inconsistent": 0, "n_splits": 0, "split_after": [], "dropped_indices": np.empty(0, np.intp)}
     if gate is None or not arrays:
-        return StageResult(tuple(arrays), empty)
+        return StageResult(tuple(arrays), empty), None
     flat, bounds = _flatten(points, arrays)
-    bad = _consistency_ratio(points, flat, bounds, gate) > 1.0
+    T = _residual_sums(points, flat, bounds, gate)
+    bad = _consistency_ratio(points, flat, bounds, gate, T) > 1.0
     if not bad.any():
-        return StageResult(tuple(arrays), empty)
+        return StageResult(tuple(arrays), empty), T.tolist()
     b = bounds.tolist()
-    out = [a for a, failed in zip(arrays, bad.tolist()) if not failed]
+    out = [(a, t) for a, t, failed in zip(arrays, T.tolist(), bad.tolist()) if not failed]
     failing = [flat[b[k]:b[k + 1]] for k in np.flatnonzero(bad).tolist()]
     cuts: list[int] = []
     dropped: list[np.ndarray] = []
@@ -906,13 +915,16 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
                 (pieces if part.size >= criteria.min_points else dropped).append(part)
         if not pieces:
             break
-        again = (_consistency_ratio(points, np.concatenate(pieces), _sized(pieces), gate) > 1.0).tolist()
-        out.extend(points.indices.take(p) for p, failed in zip(pieces, again) if not failed)
+        p_flat, p_bounds = np.concatenate(pieces), _sized(pieces)
+        p_T = _residual_sums(points, p_flat, p_bounds, gate)
+        again = (_consistency_ratio(points, p_flat, p_bounds, gate, p_T) > 1.0).tolist()
+        out.extend((points.indices.take(p), t) for p, t, failed in zip(pieces, p_T.tolist(), again) if not failed)
         failing = [p for p, failed in zip(pieces, again) if failed]
-    out.sort(key=lambda a: (int(a[0]), int(a[-1])))
+    out.sort(key=lambda at: (int(at[0][0]), int(at[0][-1])))
     lost = np.unique(points.indices.take(np.concatenate(dropped))) if dropped else np.empty(0, np.intp)
-    return StageResult(tuple(out), {"n_inconsistent": int(bad.sum()), "n_splits": len(cuts),
-                                    "split_after": sorted(cuts), "dropped_indices": lost})
+    result = StageResult(tuple(a for a, _ in out), {"n_inconsistent": int(bad.sum()), "n_splits": len(cuts),
+                                                    "split_after": sorted(cuts), "dropped_indices": lost})
+    return result, [t for _, t in out]
 
 
 def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Sequence[int],
@@ -980,16 +992,25 @@ def merge_consistent(points: ScanPoints, groups: Sequence[Any], criteria: Segmen
         ``diagnostics``: ``n_merged``, ``merged_ranges`` (the first and last
         beam of every union, sorted).
     """
-    consistency = criteria.consistency_gate
     members = sorted((_indices_of(g) for g in groups), key=lambda a: (int(a[0]), int(a[-1])))
+    return _merge_consistent(points, members, criteria, gate)
+
+
+def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: SegmentCriteria, gate: Gate | None,
+                      own: list[float] | None = None) -> StageResult:
+    """:func:`merge_consistent` on index arrays sorted by first beam; ``own``: their ``T``, if known."""
+    consistency = criteria.consistency_gate
     empty = {"n_merged": 0, "merged_ranges": []}
     if consistency is None or len(members) < 2:
         return StageResult(tuple(members), empty)
     gap_gate = criteria.gap_gate if gate is None else gate
     kink_limit = float(chi2_thresholds(consistency.alpha, [2])[0])
     # Each group's own statistic, kept up to date through the merges.
-    flat, bounds = _flatten(points, members)
-    own = _residual_sums(points, flat, bounds, consistency).tolist()
+    if own is None:
+        flat, bounds = _flatten(points, members)
+        own = _residual_sums(points, flat, bounds, consistency).tolist()
+    else:
+        own = list(own)
 
     def score(which: list[int]) -> list[tuple[float, np.ndarray | None, float]]:
         """(ratio, union indices, union T) of group ``i`` with ``i + 1``; inf when not adjacent."""
@@ -1368,6 +1389,7 @@ def _endpoints(points: ScanPoints, fitted: Sequence[FittedGroup], flat: np.ndarr
 #: Two lines that cross at less than this make no corner: their intersection
 #: runs far along them with the noise.
 _MIN_CORNER_DEG = 10.0
+_MIN_CORNER_SIN = math.sin(math.radians(_MIN_CORNER_DEG))
 
 
 def close_corners(points: ScanPoints, segments: Sequence[Segment], corners: np.ndarray,
@@ -1401,19 +1423,22 @@ def close_corners(points: ScanPoints, segments: Sequence[Segment], corners: np.n
         v = a_last if a_last in wanted else b_first if b_first in wanted else None
         if v is None or not (0 <= b_first - a_last <= criteria.max_invalid + 1):
             continue
-        na, nb = A.line.normal, B.line.normal
-        det = na[0] * nb[1] - na[1] * nb[0]
-        if abs(det) < np.sin(np.deg2rad(_MIN_CORNER_DEG)):
+        ca, sa = math.cos(A.line.theta), math.sin(A.line.theta)
+        cb, sb = math.cos(B.line.theta), math.sin(B.line.theta)
+        det = ca * sb - sa * cb  # sine of the angle between the lines
+        if abs(det) < _MIN_CORNER_SIN:
             continue
-        x = np.linalg.solve(np.array([na, nb]), np.array([A.line.rho, B.line.rho]))
+        ra, rb = A.line.rho, B.line.rho
+        x = np.array([(ra * sb - rb * sa) / det, (rb * ca - ra * cb) / det])  # Cramer's rule
         near = [k for k in (a_last, b_first) if k != v]
         near += [int(A.indices[-2])] if a_last == v and A.indices.size > 1 else []
         near += [int(B.indices[1])] if b_first == v and B.indices.size > 1 else []
         pos = points.positions_of(np.array([v, *near]))
         xy = points.xy.take(pos, axis=0)
         spacing = float(np.min(np.hypot(*(xy[1:] - xy[0]).T))) if len(near) else 0.0
-        sd = float(np.sqrt(np.linalg.eigvalsh(points.cov[pos[0]]).max()))
-        if np.hypot(*(x - xy[0])) <= spacing + 3.0 * sd:
+        (s00, s01), (_, s11) = points.cov[pos[0]].tolist()
+        sd = math.sqrt(0.5 * (s00 + s11) + math.hypot(0.5 * (s00 - s11), s01))  # largest eigenvalue
+        if math.hypot(x[0] - xy[0, 0], x[1] - xy[0, 1]) <= spacing + 3.0 * sd:
             out[i] = Segment(A.line, A.start, x.copy(), A.indices)
             out[j] = Segment(B.line, x.copy(), B.end, B.indices)
             closed += 1
@@ -1499,8 +1524,8 @@ def postprocess(
     corners = assign_corners(points, split.items, criteria)
     ends = trim_ends(points, corners.items, criteria)
     small = drop_small(ends.items, criteria)
-    consistent = split_inconsistent(points, small.items, criteria)
-    joined = merge_consistent(points, consistent.items, criteria, gate)
+    consistent, sums = _split_inconsistent(points, [_indices_of(g) for g in small.items], criteria)
+    joined = _merge_consistent(points, list(consistent.items), criteria, gate, sums)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, joined.items)
