@@ -514,3 +514,27 @@ def test_wrong_types_at_the_stage_boundaries_are_probseg_errors():
     points = ScanPoints.from_scan(scan)
     with pytest.raises(ProbsegError, match="outside these"):
         points.take([-1])
+
+
+@pytest.mark.parametrize("method", ["split_merge", "ransac", "hough_revote", "em"])
+def test_segment_covariances_are_calibrated_end_to_end(method):
+    """The whole chain's (rho, theta) covariances cover the truth at their nominal rate.
+
+    30 laboratory scans (SICK LMS200), segments matched to the simulator's
+    walls: the 95 % ellipse must hold the true line in 95 % of about 380
+    pairs (binomial sd 0.011) and the mean NEES must be near 2. Without the
+    stages beyond the thesis (corner ownership, end trim, consistency split
+    and merge) the coverage was 0.89-0.94 and the mean NEES 2.7-6.
+    """
+    from probseg.evaluate import accumulate, split_clutter, truth_metrics
+    from probseg.evaluate.datasets import simulated_frames
+
+    parts = []
+    for frame in simulated_frames("laboratory", 30, seed=7):
+        result = segment(frame.scan, method, rng=np.random.default_rng(0))
+        walls, _ = split_clutter(result.segments, frame.truth)
+        parts.append(truth_metrics(walls, frame.truth.segments, min_length=MIN_WALL_LENGTH, min_hits=MIN_WALL_HITS))
+    total = accumulate(parts)
+    assert total.n_pairs > 300
+    assert 0.92 <= total.coverage <= 0.98, (method, total.coverage, total.n_pairs)
+    assert 1.6 <= total.mean_nees <= 2.5, (method, total.mean_nees)
