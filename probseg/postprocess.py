@@ -612,37 +612,51 @@ def _end_tests(points: ScanPoints, arrays: Sequence[np.ndarray], gate: Mahalanob
     and its variance ``n^T S_e n + model_sigma^2 + v (1/m + t^2 / sum t_i^2)``,
     the point's own variance along the normal plus the variance of the line's
     prediction at the end's position ``t`` along it (``v``: the members' mean
-    normal variance plus ``model_sigma^2``).
+    normal variance plus ``model_sigma^2``). Both ends of all groups in one
+    pass.
     """
     flat, bounds = _flatten(points, arrays)
     sizes = np.diff(bounds)
     starts = bounds[:-1]
     gid = np.repeat(np.arange(sizes.size), sizes)
     P = points.xy.take(flat, axis=0)
+    S = points.cov.take(flat, axis=0).reshape(-1, 4)
     n = sizes.astype(np.float64)
     m = np.add.reduceat(P, starts, axis=0) / n[:, None]
     q = P - m.take(gid, axis=0)
-    sxx, sxy, syy = np.add.reduceat(q.take([0, 0, 1], axis=1) * q.take([0, 1, 1], axis=1), starts, axis=0).T
+    # Scatter of the members and the sums of their covariances, in one pass.
+    sums = np.add.reduceat(np.column_stack((q[:, 0] * q[:, 0], q[:, 0] * q[:, 1], q[:, 1] * q[:, 1],
+                                            S[:, 0], S[:, 1] + S[:, 2], S[:, 3])), starts, axis=0)
+    sxx, sxy, syy, c00, c01, c11 = sums.T
     theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
-    v = np.add.reduceat(_normal_variances(points, flat, np.cos(theta).take(gid), np.sin(theta).take(gid)),
-                        starts) / n + gate.model_sigma**2
-    out = np.empty((sizes.size, 2))
-    for col, end in enumerate((starts, bounds[1:] - 1)):
-        e = q.take(end, axis=0)  # the end point about the group mean
-        k = n / (n - 1.0)
-        # Downdate: the others' mean is m - e / (n - 1); their scatter loses n/(n-1) e e^T.
-        cxx, cxy, cyy = sxx - k * e[:, 0] ** 2, sxy - k * e[:, 0] * e[:, 1], syy - k * e[:, 1] ** 2
-        th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
-        c, s = np.cos(th), np.sin(th)
-        rel = e * k[:, None]  # the end point about the others' mean
-        d = rel[:, 0] * c + rel[:, 1] * s
-        t = -rel[:, 0] * s + rel[:, 1] * c
-        stt = cxx * s * s - 2.0 * cxy * c * s + cyy * c * c
-        own = _normal_variances(points, flat.take(end), c, s) + gate.model_sigma**2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            var = own + v * (1.0 / (n - 1.0) + t * t / stt)
-            out[:, col] = d * d / var
-    return out
+    c, s = np.cos(theta), np.sin(theta)
+    # The mean of n^T S_i n: linear in S, so from the summed covariances.
+    v = (c00 * c * c + c01 * c * s + c11 * s * s) / n + gate.model_sigma**2
+    # Both ends of every group at once: the first G rows are the first members.
+    end = np.concatenate((starts, bounds[1:] - 1))
+
+    def two(a: np.ndarray) -> np.ndarray:  # a per-group value, once for each end
+        return np.concatenate((a, a))
+
+    e = q.take(end, axis=0)  # the end point about the group mean
+    n2 = two(n)
+    k = n2 / (n2 - 1.0)
+    # Downdate: the others' mean is m - e / (n - 1); their scatter loses n/(n-1) e e^T.
+    cxx = two(sxx) - k * e[:, 0] ** 2
+    cxy = two(sxy) - k * e[:, 0] * e[:, 1]
+    cyy = two(syy) - k * e[:, 1] ** 2
+    th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
+    ce, se = np.cos(th), np.sin(th)
+    rel = e * k[:, None]  # the end point about the others' mean
+    d = rel[:, 0] * ce + rel[:, 1] * se
+    t = -rel[:, 0] * se + rel[:, 1] * ce
+    stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
+    Se = S.take(end, axis=0)
+    own = Se[:, 0] * ce * ce + (Se[:, 1] + Se[:, 2]) * ce * se + Se[:, 3] * se * se + gate.model_sigma**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = own + two(v) * (1.0 / (n2 - 1.0) + t * t / stt)
+        d2 = d * d / var
+    return d2.reshape(2, -1).T
 
 
 def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
