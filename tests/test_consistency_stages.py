@@ -29,6 +29,15 @@ def noisy_points(walls, rng):
     return pts, wall[pts.indices]
 
 
+def random_wall(rng, half_length: float):
+    """Points and wall ids of one noisy wall at a random distance (1-7 m) and angle (±0.6 rad)."""
+    rho, theta = rng.uniform(1.0, 7.0), rng.uniform(-0.6, 0.6)
+    n = np.array([np.cos(theta), np.sin(theta)])
+    foot, direction = rho * n, np.array([-n[1], n[0]])
+    a, b = foot - half_length * direction, foot + half_length * direction
+    return noisy_points([(tuple(a), tuple(b))], rng)
+
+
 def within_3_sigma(line, rho, theta) -> bool:
     sd = line.std
     return abs(line.rho - rho) <= 3 * sd[0] and abs(angle_difference(line.theta, theta)) <= 3 * sd[1]
@@ -67,11 +76,7 @@ def test_straight_walls_are_rarely_split(rng):
     # should split about 0.4 of them; 4 allows for the binomial spread.
     splits = 0
     for _ in range(400):
-        rho, theta = rng.uniform(1.0, 7.0), rng.uniform(-0.6, 0.6)
-        n = np.array([np.cos(theta), np.sin(theta)])
-        foot, direction = rho * n, np.array([-n[1], n[0]])
-        a, b = foot - 2.0 * direction, foot + 2.0 * direction
-        pts, ids = noisy_points([(tuple(a), tuple(b))], rng)
+        pts, ids = random_wall(rng, 2.0)
         members = pts.indices[ids == 0]
         out = split_inconsistent(pts, [group(members)])
         splits += out.diagnostics["n_inconsistent"]
@@ -210,12 +215,7 @@ def test_clean_wall_ends_are_rarely_trimmed(rng):
     # about 0.3 trims expected.
     trims = 0
     for _ in range(300):
-        rho, theta = rng.uniform(1.0, 7.0), rng.uniform(-0.6, 0.6)
-        n = np.array([np.cos(theta), np.sin(theta)])
-        foot, direction = rho * n, np.array([-n[1], n[0]])
-        length = rng.uniform(0.3, 3.0)
-        a, b = foot - length * direction, foot + length * direction
-        pts, ids = noisy_points([(tuple(a), tuple(b))], rng)
+        pts, ids = random_wall(rng, rng.uniform(0.3, 3.0))
         members = pts.indices[ids == 0]
         if members.size < 6:
             continue
