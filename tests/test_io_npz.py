@@ -92,6 +92,14 @@ def test_npz_rejects_foreign_and_damaged_files(tmp_path, rng):
     cut.write_bytes(good.read_bytes()[:200])
     with pytest.raises(ParseError, match="cannot read npz"):
         read_npz(cut)
+    text = tmp_path / "text.npz"
+    text.write_text("range 1.0 2.0\n")
+    with pytest.raises(ParseError, match="not an npz archive: the file does not start with a zip header"):
+        read_npz(text)
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    with pytest.raises(ParseError, match="not an npz archive"):
+        read_npz(empty)
     with pytest.raises(InvalidInputError, match="not found"):
         read_npz(tmp_path / "missing.npz")
     with pytest.raises(InvalidInputError, match="not a Scan"):

@@ -155,6 +155,13 @@ def read_npz(path: str | os.PathLike) -> list[Scan]:
     if not p.is_file():
         raise InvalidInputError(f"npz file not found: {p}")
     where = str(p)
+    with open(p, "rb") as fh:
+        magic = fh.read(4)
+    # np.load takes anything that is neither a zip nor an .npy header for a
+    # pickle, and says so, which misleads about a truncated or foreign file.
+    if magic != b"PK\x03\x04":
+        raise ParseError(f"not an npz archive: the file does not start with a zip header (first bytes {magic!r})",
+                         where)
     try:
         with np.load(p, allow_pickle=False) as data:
             missing = [k for k in _KEYS if k not in data.files]
