@@ -780,12 +780,18 @@ def _tls_lines(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray) -> tupl
     groups of fewer than two distinct points get a NaN line.
     """
     sizes = np.diff(bounds)
+    if np.any(sizes == 0):  # reduceat would hand an empty group its neighbour's row
+        rho, theta = np.full(sizes.size, np.nan), np.full(sizes.size, np.nan)
+        some = np.flatnonzero(sizes)
+        if some.size:
+            sub = np.concatenate(([0], np.cumsum(sizes[some])))
+            rho[some], theta[some] = _tls_lines(points, flat, sub)
+        return rho, theta
     starts = bounds[:-1]
     gid = np.repeat(np.arange(sizes.size), sizes)
     P = points.xy.take(flat, axis=0)
     n = sizes.astype(np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        m = np.add.reduceat(P, starts, axis=0) / n[:, None]
+    m = np.add.reduceat(P, starts, axis=0) / n[:, None]
     q = P - m.take(gid, axis=0)
     sxx, sxy, syy = np.add.reduceat(q.take([0, 0, 1], axis=1) * q.take([0, 1, 1], axis=1), starts, axis=0).T
     theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
@@ -1006,8 +1012,12 @@ def merge_consistent(points: ScanPoints, groups: Sequence[Any], criteria: Segmen
         ``diagnostics``: ``n_merged``, ``merged_ranges`` (the first and last
         beam of every union, sorted).
     """
-    members = sorted((_indices_of(g) for g in groups), key=lambda a: (int(a[0]), int(a[-1])))
-    return _merge_consistent(points, members, criteria, gate)
+    arrays = [_indices_of(g) for g in groups]
+    # An empty group joins nothing; it stays, in front.
+    empty = [a for a in arrays if a.size == 0]
+    members = sorted((a for a in arrays if a.size), key=lambda a: (int(a[0]), int(a[-1])))
+    result = _merge_consistent(points, members, criteria, gate)
+    return StageResult(tuple(empty) + result.items, result.diagnostics) if empty else result
 
 
 def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: SegmentCriteria, gate: Gate | None,

@@ -227,3 +227,16 @@ def test_clean_wall_ends_are_rarely_trimmed(rng):
 def test_end_criteria_validation(kwargs):
     with pytest.raises(ConfigError, match="SegmentCriteria"):
         SegmentCriteria(**kwargs)
+
+
+def test_the_stages_pass_empty_groups_through(rng):
+    from probseg.postprocess import assign_corners, trim_ends
+
+    pts, ids = noisy_points([((2.0, -3.0), (2.0, 3.0))], rng)
+    members = pts.indices[ids == 0]
+    groups = [members[:60], np.array([], dtype=np.intp), members[60:]]
+    for stage in (assign_corners, trim_ends, split_inconsistent):
+        out = stage(pts, groups)
+        assert sorted(a.size for a in out.items) == sorted(a.size for a in groups), stage.__name__
+    out = merge_consistent(pts, groups)
+    assert [a.size for a in out.items] == [0, members.size]
