@@ -218,7 +218,15 @@ def test_a_segment_across_two_pieces_of_a_wall_detects_both():
     m = match_segments([seg], truths)
     assert m.truth_of[0] == 0 and m.fragments.tolist() == [1, 0]
     assert m.covered.tolist() == [True, True]
-    assert truth_metrics([seg], truths).tp_rate == 1.0
+    t = truth_metrics([seg], truths)
+    assert t.tp_rate == 1.0
+    # Both pieces are recovered whole, and the shadow between them is no wall
+    # end: the endpoint error is the error at the two real ends (0 here).
+    assert t.length_recovered == pytest.approx(1.0)
+    assert t.n_endpoint_walls == 2 and t.endpoint_error == pytest.approx(0.0, abs=1e-12)
+    short = truth_metrics([seg_x(2.0, -0.9, 0.8)], truths)  # 0.1 m short at both real ends
+    assert short.endpoint_error == pytest.approx(0.1)
+    assert short.length_recovered == pytest.approx((0.89 + 0.79) / (0.99 + 0.89))
     # A segment on the first piece only does not cover the second.
     assert match_segments([seg_x(2.0, -1.0, -0.1)], truths).covered.tolist() == [True, False]
     # Nor does one beside the wall.

@@ -87,6 +87,16 @@ class Match:
         is close to it covers at least ``min_overlap`` of its extent. A
         segment across two pieces of one wall (cut apart by a thin occluder)
         matches one of them but recovers both.
+    on_truth : ndarray of bool, shape (S, T)
+        Matched extracted segments whose line is close to a truth's and whose
+        extent overlaps it: the segments that lie on that truth, whichever
+        piece of the wall each is matched to.
+    along_extent : ndarray, shape (S, T, 2)
+        Each extracted segment's extent ``(lo, hi)`` along each truth's line
+        direction, m (the coordinate of :attr:`truth_extent`).
+    truth_along : ndarray, shape (T, T, 2)
+        ``truth_along[j, k]``: truth ``k``'s extent along truth ``j``'s line
+        direction, m.
     """
 
     truth_of: np.ndarray
@@ -101,6 +111,9 @@ class Match:
     extent: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     truth_extent: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     covered: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    on_truth: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    along_extent: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    truth_along: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
 
 
 def _truth_list(truth: Any) -> Sequence[Any]:
@@ -180,7 +193,8 @@ def match_segments(
     if S == 0 or T == 0:
         return Match(np.full(S, -1, dtype=np.intp), np.empty((0, 2), dtype=np.intp), empty_f, empty_f,
                      empty_f, empty_f, empty_f, np.zeros(T, dtype=np.intp), np.zeros(S, dtype=bool),
-                     covered=np.zeros(T, dtype=bool))
+                     covered=np.zeros(T, dtype=bool), on_truth=np.zeros((S, T), dtype=bool),
+                     along_extent=np.zeros((S, T, 2)), truth_along=np.zeros((T, T, 2)))
     s_rho, s_theta, s_start, s_end = _line_arrays(segments)
     t_rho, t_theta, t_start, t_end = _line_arrays(truths)
     dtheta = wrap_angle(s_theta[:, None] - t_theta[None, :])
@@ -193,6 +207,7 @@ def match_segments(
     ts0, ts1 = np.einsum("tk,tk->t", t_start, t_dir), np.einsum("tk,tk->t", t_end, t_dir)
     t_lo, t_hi = np.minimum(ts0, ts1), np.maximum(ts0, ts1)
     ss0, ss1 = s_start @ t_dir.T, s_end @ t_dir.T  # (S, T)
+    ta0, ta1 = t_dir @ t_start.T, t_dir @ t_end.T  # (T, T): truth k along truth j's direction
     s_lo, s_hi = np.minimum(ss0, ss1), np.maximum(ss0, ss1)
     inside = np.clip(np.minimum(s_hi, t_hi[None, :]) - np.maximum(s_lo, t_lo[None, :]), 0.0, None)
     span = s_hi - s_lo
@@ -246,6 +261,9 @@ def match_segments(
         extent=np.column_stack((s_lo[seg, tr], s_hi[seg, tr])),
         truth_extent=np.column_stack((t_lo, t_hi)),
         covered=covered,
+        on_truth=close & matched[:, None] & (inside > 0),
+        along_extent=np.stack((s_lo, s_hi), axis=-1),
+        truth_along=np.stack((np.minimum(ta0, ta1), np.maximum(ta0, ta1)), axis=-1),
     )
 
 
@@ -306,13 +324,16 @@ class TruthMetrics:
         Probability of the covariance ellipse (0.95: NEES <= 5.99).
     sum_truth_length, sum_recovered_length : float
         Length of the eligible truth segments, and the part of it covered by
-        their matched fragments (the union of the fragments' extents along
-        the wall, clipped to the wall), m.
+        the matched segments that lie on them (:attr:`Match.on_truth`: the
+        union of their extents along the wall, clipped to the wall), m.
     n_endpoint_walls : int
-        Detected eligible truth segments, over which the endpoint error is taken.
+        Detected eligible truth segments with at least one real end (see
+        ``sum_endpoint_error``), over which the endpoint error is taken.
     sum_endpoint_error : float
-        Per detected wall, the mean distance along the wall between its two
-        true ends and the outermost ends of its fragments, m, summed.
+        Per detected wall, the mean distance along the wall between its true
+        ends and the outermost ends of the matched segments on it, m, summed.
+        An end where those segments run on onto another piece of the same
+        line (the shadow of an occluder) is not a real end and is left out.
     """
 
     n_scans: int = 0
@@ -492,12 +513,25 @@ def truth_metrics(
     finite = np.isfinite(m.nees)
     recovered, end_error, n_end = 0.0, 0.0, 0
     found = (m.fragments > 0) | m.covered
-    for j in np.flatnonzero(eligible & (m.fragments > 0)):
+    for j in np.flatnonzero(eligible & found):
         lo, hi = m.truth_extent[j]
-        pieces = m.extent[m.pairs[:, 1] == j]
+        # Every matched segment lying on this piece counts, also one matched
+        # to another piece of the same wall (across an occluder's shadow).
+        on = m.on_truth[:, j]
+        pieces = m.along_extent[on, j]
         recovered += _union_length(np.clip(pieces, lo, hi))
-        end_error += 0.5 * (abs(float(pieces[:, 0].min()) - lo) + abs(float(pieces[:, 1].max()) - hi))
-        n_end += 1
+        # An end of the piece where those segments run on onto another piece
+        # of the line is an occluder's shadow, not the wall's end: only the
+        # real ends count towards the endpoint error.
+        others = np.flatnonzero(m.on_truth[on].any(axis=0))
+        others = others[others != j]
+        below = bool(np.any(m.truth_along[j, others, 1] <= lo + 1e-9))
+        above = bool(np.any(m.truth_along[j, others, 0] >= hi - 1e-9))
+        errors = ([] if below else [abs(float(pieces[:, 0].min()) - lo)]) + \
+                 ([] if above else [abs(float(pieces[:, 1].max()) - hi)])
+        if errors:
+            end_error += float(np.mean(errors))
+            n_end += 1
     return TruthMetrics(
         n_scans=1,
         n_truth=int(eligible.sum()),
