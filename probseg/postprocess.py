@@ -120,7 +120,8 @@ class SegmentCriteria:
         compared with its own neighbours, where no bending of a long wall
         needs absorbing. None disables the stage.
     max_end_trim : int
-        At most this many members leave each end of a group (default 2).
+        At most this many members leave each end of a group (default 4: a door
+        jamb seen at grazing incidence gives up to four points on a leaf's end).
     assign_corners : bool
         Whether :func:`assign_corners` gives a beam that two neighbouring
         groups share (a Split & Merge vertex) to the one side it lies on, and
@@ -149,7 +150,7 @@ class SegmentCriteria:
     gap_max_incidence_deg: float = 80.0
     consistency_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.01)
     end_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.0)
-    max_end_trim: int = 2
+    max_end_trim: int = 4
     assign_corners: bool = True
     extreme_search: bool = True
     max_overlap_rounds: int = 1000
