@@ -715,6 +715,23 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     return StageResult(tuple(arrays), {"n_trimmed": len(trimmed), "trimmed_indices": lost})
 
 
+def _trim_unions(points: ScanPoints, joined: StageResult, ends: StageResult,
+                 criteria: SegmentCriteria) -> tuple[StageResult, StageResult]:
+    """:func:`trim_ends` on the unions :func:`merge_consistent` made; its report folded into ``ends``'s."""
+    arrays = list(joined.items)
+    made = set(joined.diagnostics["merged_ranges"])
+    which = [k for k, a in enumerate(arrays) if a.size and (int(a[0]), int(a[-1])) in made]
+    again = trim_ends(points, [arrays[k] for k in which], criteria)
+    if not again.diagnostics["n_trimmed"]:
+        return ends, joined
+    for k, a in zip(which, again.items):
+        arrays[k] = a
+    report = {"n_trimmed": ends.diagnostics["n_trimmed"] + again.diagnostics["n_trimmed"],
+              "trimmed_indices": np.union1d(ends.diagnostics["trimmed_indices"],
+                                            again.diagnostics["trimmed_indices"])}
+    return StageResult(ends.items, report), StageResult(tuple(arrays), joined.diagnostics)
+
+
 # -- stage 3: line fits ----------------------------------------------------------
 
 def fit_groups(points: ScanPoints, groups: Sequence[PointGroup], method: str = "tls") -> tuple[FittedGroup, ...]:
@@ -1551,6 +1568,10 @@ def postprocess(
     small = drop_small(ends.items, criteria)
     consistent, sums = _split_inconsistent(points, [_indices_of(g) for g in small.items], criteria)
     joined = _merge_consistent(points, list(consistent.items), criteria, gate, sums)
+    if joined.diagnostics["n_merged"]:
+        # A union can end in the few points of a door jamb that its smaller
+        # side carried in: the end test again, on the unions only.
+        ends, joined = _trim_unions(points, joined, ends, criteria)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, joined.items)
