@@ -242,6 +242,9 @@ class PostprocessResult:
 # -- helpers -------------------------------------------------------------------
 
 def _indices_of(group: Any) -> np.ndarray:
+    # The chain passes index arrays from stage to stage: hand them straight on.
+    if type(group) is np.ndarray and group.dtype == np.intp:
+        return group
     return np.asarray(getattr(group, "indices", group), dtype=np.intp)
 
 
