@@ -608,41 +608,32 @@ def assign_corners(points: ScanPoints, groups: Sequence[Any],
     return StageResult(tuple(arrays), {"n_corners": len(shared), "corners": corner, "owner_before": keep_before})
 
 
-def _end_tests(points: ScanPoints, arrays: Sequence[np.ndarray], gate: MahalanobisGate) -> np.ndarray:
+def _end_tests(sums: np.ndarray, ends: np.ndarray, ends_cov: np.ndarray, gate: MahalanobisGate) -> np.ndarray:
     """``D^2`` of each group's first and last member against the line of the others, shape (G, 2).
 
-    Leave-one-out, from the group's sums downdated by the end point: the TLS
-    line of the other ``m = n - 1`` members, the end's residual ``d`` to it,
-    and its variance ``n^T S_e n + model_sigma^2 + v (1/m + t^2 / sum t_i^2)``,
-    the point's own variance along the normal plus the variance of the line's
-    prediction at the end's position ``t`` along it (``v``: the members' mean
-    normal variance plus ``model_sigma^2``). Both ends of all groups in one
-    pass.
+    ``sums`` (G, 9) are each group's ``n, Σx, Σy, Σxx, Σxy, Σyy`` of its
+    members about an origin of its own, and ``ΣS_00, Σ(S_01 + S_10), ΣS_11`` of
+    their covariances; ``ends`` (2G, 2) the first members of all groups, then
+    the last ones, about the same origins, and ``ends_cov`` (2G, 4) their
+    covariances. Leave-one-out, from the sums downdated by the end point: the
+    TLS line of the other ``m = n - 1`` members, the end's residual ``d`` to
+    it, and its variance ``n^T S_e n + model_sigma^2 + v (1/m + t^2 / Σt_i^2)``:
+    the point's own variance along the normal plus the variance of the
+    line's prediction at the end's position ``t`` along it (``v``: the
+    members' mean normal variance, from the summed covariances, plus
+    ``model_sigma^2``).
     """
-    flat, bounds = _flatten(points, arrays)
-    sizes = np.diff(bounds)
-    starts = bounds[:-1]
-    gid = np.repeat(np.arange(sizes.size), sizes)
-    P = points.xy.take(flat, axis=0)
-    S = points.cov.take(flat, axis=0).reshape(-1, 4)
-    n = sizes.astype(np.float64)
-    m = np.add.reduceat(P, starts, axis=0) / n[:, None]
-    q = P - m.take(gid, axis=0)
-    # Scatter of the members and the sums of their covariances, in one pass.
-    sums = np.add.reduceat(np.column_stack((q[:, 0] * q[:, 0], q[:, 0] * q[:, 1], q[:, 1] * q[:, 1],
-                                            S[:, 0], S[:, 1] + S[:, 2], S[:, 3])), starts, axis=0)
-    sxx, sxy, syy, c00, c01, c11 = sums.T
+    n, sx, sy, sxx_o, sxy_o, syy_o, c00, c01, c11 = sums.T
+    mx, my = sx / n, sy / n
+    sxx, sxy, syy = sxx_o - n * mx * mx, sxy_o - n * mx * my, syy_o - n * my * my  # about the mean
     theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
     c, s = np.cos(theta), np.sin(theta)
-    # The mean of n^T S_i n: linear in S, so from the summed covariances.
     v = (c00 * c * c + c01 * c * s + c11 * s * s) / n + gate.model_sigma**2
-    # Both ends of every group at once: the first G rows are the first members.
-    end = np.concatenate((starts, bounds[1:] - 1))
 
     def two(a: np.ndarray) -> np.ndarray:  # a per-group value, once for each end
         return np.concatenate((a, a))
 
-    e = q.take(end, axis=0)  # the end point about the group mean
+    e = ends - np.column_stack((two(mx), two(my)))  # the end point about the group mean
     n2 = two(n)
     k = n2 / (n2 - 1.0)
     # Downdate: the others' mean is m - e / (n - 1); their scatter loses n/(n-1) e e^T.
@@ -655,8 +646,8 @@ def _end_tests(points: ScanPoints, arrays: Sequence[np.ndarray], gate: Mahalanob
     d = rel[:, 0] * ce + rel[:, 1] * se
     t = -rel[:, 0] * se + rel[:, 1] * ce
     stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
-    Se = S.take(end, axis=0)
-    own = Se[:, 0] * ce * ce + (Se[:, 1] + Se[:, 2]) * ce * se + Se[:, 3] * se * se + gate.model_sigma**2
+    own = (ends_cov[:, 0] * ce * ce + (ends_cov[:, 1] + ends_cov[:, 2]) * ce * se + ends_cov[:, 3] * se * se
+           + gate.model_sigma**2)
     with np.errstate(divide="ignore", invalid="ignore"):
         var = own + two(v) * (1.0 / (n2 - 1.0) + t * t / stt)
         d2 = d * d / var
@@ -695,25 +686,41 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     limit = float(chi2_thresholds(sidak_alpha(gate.alpha, 2), [1])[0])
     floor = max(criteria.min_points, 4)
     trimmed: list[int] = []
-    left = {k: [criteria.max_end_trim, criteria.max_end_trim] for k, a in enumerate(arrays) if a.size > floor}
-    while left:
-        # Only the worse failing end goes per round: a foreign point at one
-        # end tilts the line that the other end is tested against.
-        active = list(left)
-        d2 = _end_tests(points, [arrays[k] for k in active], gate)
-        for k, row in zip(active, d2.tolist()):
-            budget = left[k]
-            tests = [v if budget[e] > 0 and v > limit else -1.0 for e, v in enumerate(row)]
-            end = 0 if tests[0] >= tests[1] else 1
-            if tests[end] < 0:
-                del left[k]
-                continue
-            a = arrays[k]
-            trimmed.append(int(a[0] if end == 0 else a[-1]))
-            arrays[k] = a[1:] if end == 0 else a[:-1]
-            budget[end] -= 1
-            if arrays[k].size <= floor or budget == [0, 0]:
-                del left[k]
+    active = [k for k, a in enumerate(arrays) if a.size > floor]
+    if active:
+        # The sums of every group once; a trimmed end is subtracted from them,
+        # so a later round costs no pass over the members.
+        flat, bounds = _flatten(points, [arrays[k] for k in active])
+        starts = bounds[:-1]
+        gid = np.repeat(np.arange(len(active)), np.diff(bounds))
+        P = points.xy.take(flat, axis=0)
+        Q = P - P.take(starts, axis=0).take(gid, axis=0)  # about each group's first member
+        S = points.cov.take(flat, axis=0).reshape(-1, 4)
+        F = np.column_stack((np.ones(len(flat)), Q[:, 0], Q[:, 1], Q[:, 0] * Q[:, 0], Q[:, 0] * Q[:, 1],
+                             Q[:, 1] * Q[:, 1], S[:, 0], S[:, 1] + S[:, 2], S[:, 3]))
+        sums = np.add.reduceat(F, starts, axis=0)
+        lo, hi = starts.copy(), bounds[1:] - 1  # the ends, as positions into flat
+        budget = np.full((len(active), 2), criteria.max_end_trim)
+        alive = np.arange(len(active))
+        while alive.size:
+            # Only the worse failing end goes per round: a foreign point at
+            # one end tilts the line that the other end is tested against.
+            ends = np.concatenate((lo[alive], hi[alive]))
+            d2 = _end_tests(sums[alive], Q.take(ends, axis=0), S.take(ends, axis=0), gate)
+            fails = (d2 > limit) & (budget[alive] > 0)
+            worse = np.where(fails, d2, -1.0).argmax(axis=1)
+            go = fails.any(axis=1)
+            alive, worse = alive[go], worse[go]
+            at = np.where(worse == 0, lo[alive], hi[alive])
+            trimmed.extend(points.indices.take(flat.take(at)).tolist())
+            sums[alive] -= F.take(at, axis=0)
+            lo[alive] += worse == 0
+            hi[alive] -= worse == 1
+            budget[alive, worse] -= 1
+            alive = alive[(hi[alive] - lo[alive] + 1 > floor) & (budget[alive] > 0).any(axis=1)]
+        for g, k in enumerate(active):
+            if lo[g] != starts[g] or hi[g] != bounds[g + 1] - 1:
+                arrays[k] = arrays[k][lo[g] - starts[g]:hi[g] - starts[g] + 1]
     lost = np.unique(np.array(trimmed, dtype=np.intp))
     return StageResult(tuple(arrays), {"n_trimmed": len(trimmed), "trimmed_indices": lost})
 
