@@ -122,6 +122,11 @@ class SegmentCriteria:
     max_end_trim : int
         At most this many members leave each end of a group (default 4: a door
         jamb seen at grazing incidence gives up to four points on a leaf's end).
+    drop_duplicates : bool
+        Whether a group that repeats another's beams exactly is dropped
+        before the fits (Hough by neighbourship hands over about half of its
+        groups twice). The count is in the ``split_gaps`` diagnostics
+        (``n_duplicates``).
     assign_corners : bool
         Whether :func:`assign_corners` gives a beam that two neighbouring
         groups share (a Split & Merge vertex) to the one side it lies on, and
@@ -151,6 +156,7 @@ class SegmentCriteria:
     consistency_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.01)
     end_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.0)
     max_end_trim: int = 4
+    drop_duplicates: bool = True
     assign_corners: bool = True
     extreme_search: bool = True
     max_overlap_rounds: int = 1000
@@ -544,6 +550,25 @@ def drop_small(groups: Sequence[PointGroup], criteria: SegmentCriteria = Segment
             lost_parts.append(idx)
     lost = np.unique(np.concatenate(lost_parts)) if dropped else np.empty(0, np.intp)
     return StageResult(tuple(kept), {"n_dropped": len(dropped), "dropped_indices": lost})
+
+
+def _drop_duplicates(arrays: Sequence[np.ndarray]) -> tuple[list[np.ndarray], int]:
+    """The index arrays without repeats (the first of equal ones kept), and how many went.
+
+    Hough by neighbourship hands over one group per accumulator cluster, and
+    neighbouring clusters of one wall often collect the very same points
+    (about half of its groups on csail). A repeat adds nothing: the overlap
+    stage would merge it into, or erase it against, its twin, at the price
+    of a refit and a merge test each.
+    """
+    seen: set[bytes] = set()
+    out = []
+    for a in arrays:
+        key = a.tobytes()
+        if key not in seen:
+            seen.add(key)
+            out.append(a)
+    return out, len(arrays) - len(out)
 
 
 # -- stage 2b: shared corners ------------------------------------------------------
@@ -1573,7 +1598,8 @@ def postprocess(
     # split_gaps and drop_small on the pieces' index arrays: the same pieces
     # and diagnostics, without a PointGroup per piece.
     split = _split_gaps(points, groups, criteria, gate, as_arrays=True)
-    corners = assign_corners(points, split.items, criteria)
+    unique, n_duplicates = _drop_duplicates(split.items) if criteria.drop_duplicates else (list(split.items), 0)
+    corners = assign_corners(points, unique, criteria)
     ends = trim_ends(points, corners.items, criteria)
     small = drop_small(ends.items, criteria)
     consistent, sums = _split_inconsistent(points, [_indices_of(g) for g in small.items], criteria)
@@ -1605,7 +1631,7 @@ def postprocess(
     diagnostics = {
         "n_groups_in": len(groups),
         "n_segments": len(kept),
-        "split_gaps": split.diagnostics,
+        "split_gaps": {**split.diagnostics, "n_duplicates": n_duplicates},
         "assign_corners": corners.diagnostics,
         "trim_ends": ends.diagnostics,
         "drop_small": small.diagnostics,

@@ -240,3 +240,16 @@ def test_the_stages_pass_empty_groups_through(rng):
         assert sorted(a.size for a in out.items) == sorted(a.size for a in groups), stage.__name__
     out = merge_consistent(pts, groups)
     assert [a.size for a in out.items] == [0, members.size]
+
+
+def test_exact_repeats_of_a_group_are_dropped_before_the_fits(rng):
+    pts, ids = noisy_points(CORNER, rng)
+    w0, w1 = pts.indices[ids == 0], pts.indices[ids == 1]
+    once = postprocess(pts, [group(w0), group(w1)])
+    twice = postprocess(pts, [group(w0), group(w1), group(w0.copy()), group(w1.copy())])
+    assert twice.diagnostics["split_gaps"]["n_duplicates"] == 2
+    assert once.diagnostics["split_gaps"]["n_duplicates"] == 0
+    assert [s.indices.tolist() for s in twice.segments] == [s.indices.tolist() for s in once.segments]
+    kept = postprocess(pts, [group(w0), group(w0.copy())], criteria=SegmentCriteria(drop_duplicates=False))
+    assert kept.diagnostics["split_gaps"]["n_duplicates"] == 0
+    assert kept.diagnostics["resolve_overlaps"]["merged"] + kept.diagnostics["resolve_overlaps"]["erased"] == 1

@@ -24,7 +24,7 @@ The stages added later (``assign_corners``, ``trim_ends``,
 ``split_inconsistent``, ``merge_consistent`` and ``close_corners``, issue #4)
 change results on purpose; they are switched off here
 (``SegmentCriteria(consistency_gate=None, end_gate=None,
-assign_corners=False)``), and so is RANSAC's
+assign_corners=False, drop_duplicates=False)``), and so is RANSAC's
 default pair window (``pair_window=None``, the thesis's draw, which was the
 default then), so the references still check that everything else gives
 what it gave before.
@@ -45,7 +45,8 @@ from probseg.postprocess import SegmentCriteria
 
 #: The pipeline as it was when the references were made: without the
 #: consistency stages, and RANSAC drawing its pairs from all points.
-REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False)
+REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
+                                     drop_duplicates=False)
 REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None}}
 
 DATA = Path(__file__).resolve().parent / "data"
