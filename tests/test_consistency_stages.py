@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from probseg.errors import ConfigError
 from probseg.gating import EuclideanGate, MahalanobisGate, chi2_threshold, chi2_thresholds
@@ -253,3 +255,47 @@ def test_exact_repeats_of_a_group_are_dropped_before_the_fits(rng):
     kept = postprocess(pts, [group(w0), group(w0.copy())], criteria=SegmentCriteria(drop_duplicates=False))
     assert kept.diagnostics["split_gaps"]["n_duplicates"] == 0
     assert kept.diagnostics["resolve_overlaps"]["merged"] + kept.diagnostics["resolve_overlaps"]["erased"] == 1
+
+
+# -- every beam accounted for, on random groupings --------------------------------------
+
+@st.composite
+def random_groupings(draw):
+    """A noisy room scan and random runs of beams as groups (some overlapping, some sharing an end)."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    gen = np.random.default_rng(seed)
+    walls = [((3.0, -3.0), (3.0, 3.0)), ((3.0, 3.0), (-2.0, 3.0)), ((-2.0, -3.0), (3.0, -3.0)),
+             ((1.5, -0.4), (1.5, 0.4))]
+    pts, _ = noisy_points(walls, gen)
+    n_groups = draw(st.integers(1, 12))
+    groups = []
+    for _ in range(n_groups):
+        a = draw(st.integers(0, len(pts) - 2))
+        b = draw(st.integers(a + 1, min(len(pts), a + 120)))
+        step = draw(st.sampled_from([1, 1, 1, 2]))
+        groups.append(group(pts.indices[a:b:step]))
+    return pts, groups
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=random_groupings())
+def test_every_beam_of_every_group_is_in_a_segment_or_reported(case):
+    pts, groups = case
+    out = postprocess(pts, groups)
+    given_beams = np.unique(np.concatenate([g.indices for g in groups]))
+    used = np.unique(np.concatenate([s.indices for s in out.segments])) if out.segments else np.empty(0, int)
+    removed = np.concatenate(list(out.diagnostics["removed_points"].values()))
+    np.testing.assert_array_equal(np.union1d(used, removed), given_beams)
+    # Segments: sorted members, disjoint except a shared end beam, on their lines.
+    seen: dict[int, int] = {}
+    for k, seg in enumerate(out.segments):
+        idx = np.asarray(seg.indices)
+        assert np.all(np.diff(idx) > 0) and idx.size >= 5
+        for i in idx.tolist():
+            if i in seen:
+                other = out.segments[seen[i]].indices
+                assert i in (other[0], other[-1]) and i in (idx[0], idx[-1]), "only a corner beam is shared"
+            seen[i] = k
+        np.testing.assert_allclose(seg.line.residual(np.stack((seg.start, seg.end))), 0.0, atol=1e-9)
+        c = seg.line.cov
+        assert np.all(np.isfinite(c)) and np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-15
