@@ -258,12 +258,15 @@ def chi2_thresholds(alpha: float, dof: Any) -> np.ndarray:
     Kept in a table per ``alpha`` that grows by doubling, so that a log of
     scans costs a handful of quantile evaluations instead of one per group.
     """
-    k = np.asarray(dof, dtype=np.intp)
+    chi2_threshold(alpha, 1)  # validates alpha
+    given = np.asarray(dof)
+    k = given.astype(np.intp)
     if k.size == 0:
         return np.zeros(k.shape)
+    if not np.all(k == given):
+        raise ConfigError(f"dof must be positive integers, got {given.ravel()[np.flatnonzero(k != given)[0]]!r}")
     if k.min() < 1:
         raise ConfigError(f"dof must be positive integers, got {int(k.min())}")
-    chi2_threshold(alpha, 1)  # validates alpha
     table = _CHI2_TABLES.get(alpha)
     need = int(k.max())
     if table is None or table.size <= need:

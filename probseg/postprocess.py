@@ -235,10 +235,12 @@ class PostprocessResult:
     segments : tuple of Segment
         Sorted by first beam index.
     diagnostics : dict
-        One entry per stage (``split_gaps``, ``drop_small``,
-        ``resolve_overlaps``, ``check_length``) with its counts and indices,
-        plus ``removed_points``: beam indices that were in some input group
-        and are in no output segment, per stage that removed them.
+        One entry per stage (``split_gaps``, ``assign_corners``,
+        ``trim_ends``, ``drop_small``, ``split_inconsistent``,
+        ``merge_consistent``, ``resolve_overlaps``, ``close_corners``,
+        ``check_length``) with its counts and indices, plus
+        ``removed_points``: beam indices that were in some input group and
+        are in no output segment, per stage that removed them.
     """
 
     segments: tuple[Segment, ...]
@@ -675,7 +677,7 @@ def _end_tests(sums: np.ndarray, ends: np.ndarray, ends_cov: np.ndarray, gate: M
            + gate.model_sigma**2)
     with np.errstate(divide="ignore", invalid="ignore"):
         var = own + two(v) * (1.0 / (n2 - 1.0) + t * t / stt)
-        d2 = d * d / var
+        d2 = np.where(var > 0, d * d / var, np.where(np.abs(d) <= _ZERO_RESIDUAL, 0.0, np.inf))
     return d2.reshape(2, -1).T
 
 
@@ -849,7 +851,30 @@ def _tls_lines(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray) -> tupl
     sxx, sxy, syy = np.add.reduceat(q.take([0, 0, 1], axis=1) * q.take([0, 1, 1], axis=1), starts, axis=0).T
     theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
     rho = m[:, 0] * np.cos(theta) + m[:, 1] * np.sin(theta)
+    # Points that all coincide have no direction (the same test as _fit_many's).
+    lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
+    none = lam_max <= n * (64.0 * _EPS * float(np.abs(P).max(initial=0.0))) ** 2
+    if none.any():
+        rho, theta = np.where(none, np.nan, rho), np.where(none, np.nan, theta)
     return rho, theta
+
+
+#: A residual this small, m, is round-off (for points given a zero covariance).
+_ZERO_RESIDUAL = 1e-12
+
+
+def _sum_groups(values: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Per-group sums of ``values`` laid out by ``bounds``; 0 for an empty group.
+
+    ``np.add.reduceat`` would hand an empty group its neighbour's element, or
+    fail on an empty last group.
+    """
+    sizes = np.diff(bounds)
+    out = np.zeros(sizes.size)
+    some = sizes > 0
+    if some.any():
+        out[some] = np.add.reduceat(values, bounds[:-1][some])
+    return out
 
 
 def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate) -> np.ndarray:
@@ -872,7 +897,10 @@ def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gat
     d = xy[:, 0] * c + xy[:, 1] * s - rho.take(gid)
     var = _normal_variances(points, flat, c, s) + gate.model_sigma**2
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.add.reduceat(d * d / var, bounds[:-1])
+        # A point without variance along the normal (a hand-made zero
+        # covariance) counts as on the line when its residual is round-off.
+        terms = np.where(var > 0, d * d / var, np.where(np.abs(d) <= _ZERO_RESIDUAL, 0.0, np.inf))
+        return _sum_groups(terms, bounds)
 
 
 def _consistency_ratio(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gate: MahalanobisGate,
@@ -935,7 +963,9 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
     is cut at the point where two lines fit it best
     (:func:`_two_line_break`), and the pieces are tested again, one round
     for all of them, until every piece passes or has fewer than
-    ``criteria.min_points`` members; those are dropped and reported.
+    ``criteria.min_points`` members; those are dropped and reported, and so
+    is a failing piece of fewer than 4 points (it cannot be cut into two
+    lines). Groups whose points all coincide have no line and fail.
 
     Not in the thesis: it applies the covariances of §3.3 to the groups of
     every segmenter, whatever gate the segmenter used. It needs no fitted
@@ -956,7 +986,12 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
         sorted), ``dropped_indices`` (members of pieces below ``min_points``,
         sorted).
     """
-    return _split_inconsistent(points, [_indices_of(g) for g in groups], criteria)[0]
+    arrays = [_indices_of(g) for g in groups]
+    # An empty group has nothing to test; it stays, in front.
+    empty = [a for a in arrays if a.size == 0]
+    members = sorted((a for a in arrays if a.size), key=lambda a: (int(a[0]), int(a[-1])))
+    result = _split_inconsistent(points, members, criteria)[0]
+    return StageResult(tuple(empty) + result.items, result.diagnostics) if empty else result
 
 
 def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
@@ -1592,7 +1627,8 @@ def postprocess(
     PostprocessResult
         Segments sorted by first beam index; diagnostics per stage, and
         ``removed_points``: for each stage, the beam indices it took out of
-        every group (``drop_small``, ``resolve_overlaps``, ``check_length``).
+        every group (``trim_ends``, ``drop_small``, ``split_inconsistent``,
+        ``resolve_overlaps``, ``check_length``).
     """
     _check_fit(fit)
     # split_gaps and drop_small on the pieces' index arrays: the same pieces

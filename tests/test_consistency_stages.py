@@ -299,3 +299,33 @@ def test_every_beam_of_every_group_is_in_a_segment_or_reported(case):
         np.testing.assert_allclose(seg.line.residual(np.stack((seg.start, seg.end))), 0.0, atol=1e-9)
         c = seg.line.cov
         assert np.all(np.isfinite(c)) and np.linalg.eigvalsh(0.5 * (c + c.T)).min() >= -1e-15
+
+
+def test_coincident_points_and_zero_covariances_are_handled():
+    from probseg.gaussian import ScanPoints
+    from probseg.postprocess import _tls_lines
+
+    # Points that all coincide have no line: NaN, not an arbitrary direction.
+    pts = ScanPoints.from_polar(np.full(8, 2.0), np.zeros(8), np.tile(np.diag([1e-4, 1e-6]), (8, 1, 1)))
+    rho, theta = _tls_lines(pts, pts.positions_of(np.zeros(3, dtype=np.intp)), np.array([0, 3]))
+    assert np.isnan(rho[0]) and np.isnan(theta[0])
+    # A noise-free wall whose points carry zero covariances stays one segment.
+    angles = np.deg2rad(np.linspace(-30, 30, 61))
+    r = 2.0 / np.cos(angles)
+    exact = ScanPoints.from_polar(r, angles, np.zeros((61, 2, 2)))
+    crit = SegmentCriteria(consistency_gate=MahalanobisGate(alpha=0.001, model_sigma=0.0))
+    out = postprocess(exact, [group(exact.indices)], crit)
+    assert len(out.segments) == 1 and out.segments[0].n_points == 61
+    # The public split takes empty groups, also last.
+    rng = np.random.default_rng(5)
+    pts, ids = noisy_points([((2.0, -3.0), (2.0, 3.0))], rng)
+    members = pts.indices[ids == 0]
+    res = split_inconsistent(pts, [members[:30], members[40:70], np.empty(0, np.intp)])
+    assert [a.size for a in res.items] == [0, 30, 30]
+
+
+def test_chi2_thresholds_refuse_fractional_dof():
+    with pytest.raises(ConfigError, match="dof"):
+        chi2_thresholds(0.05, [2.7])
+    with pytest.raises(ConfigError, match="alpha"):
+        chi2_thresholds(0.0, [])

@@ -249,3 +249,14 @@ def test_covariance_alpha_widens_the_tolerance_to_the_segments_own_ellipse():
     assert match_segments([tight], truths, covariance_alpha=0.0027).truth_of[0] == -1
     with pytest.raises(ConfigError, match="covariance_alpha"):
         match_segments([off], truths, covariance_alpha=1.0)
+
+
+def test_single_beam_truths_and_zero_length_segments_do_not_break_the_metrics():
+    # A wall piece seen by one beam (start == end) and a zero-length segment.
+    one_beam = Truth(Line.from_params(2.0, 0.0), np.array([2.0, 0.5]), np.array([2.0, 0.5]), np.array([20]))
+    truths = [wall_x(2.0, -1.0, 0.0, n=10), one_beam]
+    t = truth_metrics([seg_x(2.0, -1.0, 0.6)], truths)
+    assert t.tp_rate == 1.0 and np.isfinite(t.length_recovered) and np.isfinite(t.endpoint_error)
+    dot = Segment(Line.from_params(2.0, 0.0, COV), np.array([2.0, -0.5]), np.array([2.0, -0.5]), np.array([5]))
+    t = truth_metrics([dot], truths[:1])
+    assert t.n_false == 0 and t.length_recovered == 0.0

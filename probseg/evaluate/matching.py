@@ -261,7 +261,8 @@ def match_segments(
         extent=np.column_stack((s_lo[seg, tr], s_hi[seg, tr])),
         truth_extent=np.column_stack((t_lo, t_hi)),
         covered=covered,
-        on_truth=close & matched[:, None] & (inside > 0),
+        on_truth=close & matched[:, None] & ((inside > 0) | ((t_span[None, :] == 0) & (t_point_in > 0))
+                                              | ((span == 0) & (point_in > 0))),
         along_extent=np.stack((s_lo, s_hi), axis=-1),
         truth_along=np.stack((np.minimum(ta0, ta1), np.maximum(ta0, ta1)), axis=-1),
     )
@@ -518,6 +519,8 @@ def truth_metrics(
         # Every matched segment lying on this piece counts, also one matched
         # to another piece of the same wall (across an occluder's shadow).
         on = m.on_truth[:, j]
+        if not on.any():
+            continue
         pieces = m.along_extent[on, j]
         recovered += _union_length(np.clip(pieces, lo, hi))
         # An end of the piece where those segments run on onto another piece
