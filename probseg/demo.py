@@ -82,20 +82,19 @@ class RunSummary:
     coverage: float | None = None
 
 
-def _truth_rates(results: Sequence[Any], truths: Sequence[Any]) -> Any:
+def _truth_rates(results: Sequence[Any], truths: Sequence[Any], covariance_alpha: float | None = None) -> Any:
     """Pooled truth metrics over scans; TP counts walls >= 0.5 m with >= 10 hits.
 
     A segment is false only when it matches no true wall at all, so a correct
     segment on a short wall is not a false positive just because that wall is
-    too small to count for the TP rate. Matching as in the issue #4
-    acceptance test: within 5 cm / 2°, or inside the segment's own 3σ ellipse.
+    too small to count for the TP rate. ``covariance_alpha``: also match
+    inside the segment's own ellipse (see ``match_segments``).
     """
     from .evaluate import accumulate, truth_metrics
-    from .evaluate.experiments import TRUTH_COVARIANCE_ALPHA
 
     return accumulate(
         truth_metrics(r.segments, t.segments, min_length=MIN_WALL_LENGTH, min_hits=MIN_WALL_HITS,
-                      covariance_alpha=TRUTH_COVARIANCE_ALPHA)
+                      covariance_alpha=covariance_alpha)
         for r, t in zip(results, truths)
     )
 
@@ -135,8 +134,14 @@ def run_method(label: str, scans: Sequence[Any], method: str, gate: Any = None, 
     save_figure(ax, out_dir / f"{label}.png")
     tp = fp = rmse = f = coverage = None
     if truths is not None:
-        metrics = _truth_rates(results, truths)
-        tp, fp, coverage = metrics.tp_rate, metrics.fp_rate, metrics.coverage
+        from .evaluate.experiments import TRUTH_COVARIANCE_ALPHA
+
+        # Detection as in the issue #4 acceptance test (5 cm / 2°, or inside the
+        # segment's own 3σ ellipse); the coverage over the pairs the fixed
+        # tolerance matches, as the experiments' coverage95.
+        metrics = _truth_rates(results, truths, TRUTH_COVARIANCE_ALPHA)
+        tp, fp = metrics.tp_rate, metrics.fp_rate
+        coverage = _truth_rates(results, truths).coverage
     else:
         from .evaluate.ray_metrics import combine_ray_metrics, ray_metrics
 
