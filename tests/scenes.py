@@ -1,4 +1,4 @@
-"""Scenes and checks shared by the segmenter tests (Hough, EM)."""
+"""Scenes and checks shared by the segmenter tests (Split & Merge, RANSAC, Hough, EM)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,26 @@ ROOM_LINES = {0: Line.from_params(3.0, -np.pi / 2), 1: Line.from_params(6.0, 0.0
               2: Line.from_params(3.0, np.pi / 2), 6: Line.from_params(3.0, 0.0)}
 #: An L-shaped corner whose far wall has a door gap (walls 1 and 2 are collinear).
 DOOR = [((0.3, -2.0), (4.2, -2.0)), ((4.2, -2.0), (4.2, 0.4)), ((4.2, 1.3), (4.2, 3.5))]
+
+
+#: The beams of a SICK LMS200 at 0.5°, from -90° to +90°.
+SICK_ANGLES = -np.pi / 2 + np.deg2rad(0.5) * np.arange(361)
+
+
+def polygon_scan(edges, rng=None, angles=SICK_ANGLES):
+    """Points of a SICK scan of line segments, and the segment each beam hit (-1: none)."""
+    return scan_walls(edges, rng, angles=angles, max_range=np.inf)
+
+
+def rectangle(x0, y0, x1, y1):
+    c = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    return [(c[i], c[(i + 1) % 4]) for i in range(4)]
+
+
+#: An 8 m x 6 m room seen from inside, with a 0.8 m box (Split & Merge and RANSAC tests).
+BOX_ROOM = rectangle(-2.0, -3.0, 6.0, 3.0) + rectangle(2.5, 0.5, 3.3, 1.3)
+#: Two 8 m walls meeting at a right angle.
+L_CORNER = [((3.0, -5.0), (3.0, 3.0)), ((3.0, 3.0), (-5.0, 3.0))]
 
 
 def scan_points(walls: list, rng: np.random.Generator, n: int = 361, shift=(0.0, 0.0)) -> tuple[ScanPoints, np.ndarray]:

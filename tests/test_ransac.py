@@ -10,26 +10,13 @@ from probseg.fitting import line_through_points
 from probseg.gating import EuclideanGate, MahalanobisGate
 from probseg.gaussian import ScanPoints, point_line_residual_variance
 from probseg.scan import SICK_LMS200
-from probseg.sim import scan_walls
 from probseg.segmenters import get_segmenter
 from probseg.segmenters.ransac import Ransac, SplitRansac, ransac_max_failures, ransac_trials
 from probseg.segmenters.split_merge import split_polyline
 
-ANGLES = -np.pi / 2 + np.deg2rad(0.5) * np.arange(361)
+from scenes import BOX_ROOM, L_CORNER, polygon_scan
 
-
-def polygon_scan(edges, rng=None, angles=ANGLES):
-    """Points of a SICK scan of line segments, and the segment each beam hit (-1: none)."""
-    return scan_walls(edges, rng, angles=angles, max_range=np.inf)
-
-
-def rectangle(x0, y0, x1, y1):
-    c = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-    return [(c[i], c[(i + 1) % 4]) for i in range(4)]
-
-
-ROOM = rectangle(-2.0, -3.0, 6.0, 3.0) + rectangle(2.5, 0.5, 3.3, 1.3)
-L_CORNER = [((3.0, -5.0), (3.0, 3.0)), ((3.0, 3.0), (-5.0, 3.0))]
+ROOM = BOX_ROOM
 
 # Thesis Table 1: k for omega (rows) and z (columns), printed truncated to two decimals.
 TABLE_1_Z = (0.50, 0.60, 0.70, 0.80, 0.85, 0.90, 0.95)

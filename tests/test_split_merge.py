@@ -11,7 +11,6 @@ from probseg.errors import ConfigError, InvalidInputError, ProbsegError
 from probseg.gating import EuclideanGate, MahalanobisGate
 from probseg.gaussian import ScanPoints
 from probseg.scan import SICK_LMS200
-from probseg.sim import scan_walls
 from probseg.segmenters import get_segmenter
 from probseg.segmenters.split_merge import (
     SplitMerge,
@@ -23,21 +22,9 @@ from probseg.segmenters.split_merge import (
     split_polyline,
 )
 
-ANGLES = -np.pi / 2 + np.deg2rad(0.5) * np.arange(361)
+from scenes import BOX_ROOM, L_CORNER, polygon_scan
 
-
-def polygon_scan(edges, rng=None, angles=ANGLES):
-    """Points of a SICK scan of line segments, and the segment each beam hit (-1: none)."""
-    return scan_walls(edges, rng, angles=angles, max_range=np.inf)
-
-
-def rectangle(x0, y0, x1, y1):
-    c = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-    return [(c[i], c[(i + 1) % 4]) for i in range(4)]
-
-
-ROOM = rectangle(-2.0, -3.0, 6.0, 3.0) + rectangle(2.5, 0.5, 3.3, 1.3)  # a room and a box
-L_CORNER = [((3.0, -5.0), (3.0, 3.0)), ((3.0, 3.0), (-5.0, 3.0))]
+ROOM = BOX_ROOM
 
 
 def assert_walls_recovered(grouping, label, min_wall=10, share=0.9):
