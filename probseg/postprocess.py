@@ -34,7 +34,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -256,14 +256,20 @@ def _indices_of(group: Any) -> np.ndarray:
     return np.asarray(getattr(group, "indices", group), dtype=np.intp)
 
 
+def _sized(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    """The group bounds of ``arrays`` laid end to end (as :func:`_flatten` returns them)."""
+    bounds = np.zeros(len(arrays) + 1, dtype=np.intp)
+    np.cumsum([a.size for a in arrays], out=bounds[1:])
+    return bounds
+
+
 def _flatten(points: ScanPoints, groups: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
     """Positions into ``points`` of all groups' members, concatenated, and the group bounds.
 
     One ``searchsorted`` for all groups; group ``k`` is ``flat[bounds[k]:bounds[k + 1]]``.
     """
     arrays = [_indices_of(g) for g in groups]
-    bounds = np.zeros(len(arrays) + 1, dtype=np.intp)
-    np.cumsum([a.size for a in arrays], out=bounds[1:])
+    bounds = _sized(arrays)
     if not arrays:
         return np.empty(0, dtype=np.intp), bounds
     return points.positions_of(np.concatenate(arrays)), bounds
@@ -673,8 +679,7 @@ def _end_tests(sums: np.ndarray, ends: np.ndarray, ends_cov: np.ndarray, gate: M
     d = rel[:, 0] * ce + rel[:, 1] * se
     t = -rel[:, 0] * se + rel[:, 1] * ce
     stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
-    own = (ends_cov[:, 0] * ce * ce + (ends_cov[:, 1] + ends_cov[:, 2]) * ce * se + ends_cov[:, 3] * se * se
-           + gate.model_sigma**2)
+    own = _along_normal(ends_cov, ce, se) + gate.model_sigma**2
     with np.errstate(divide="ignore", invalid="ignore"):
         var = own + two(v) * (1.0 / (n2 - 1.0) + t * t / stt)
         d2 = np.where(var > 0, d * d / var, np.where(np.abs(d) <= _ZERO_RESIDUAL, 0.0, np.inf))
@@ -822,10 +827,14 @@ def _fit_located(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, metho
 
 # -- stage 3b: fit consistency (before the one fit of all groups) -------------------
 
+def _along_normal(S: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``n^T S n`` for covariances given as rows ``(S_00, S_01, S_10, S_11)`` and normals ``(c, s)``."""
+    return S[:, 0] * c * c + (S[:, 1] + S[:, 2]) * c * s + S[:, 3] * s * s
+
+
 def _normal_variances(points: ScanPoints, pos: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Each member's variance along its line's normal ``(c, s)``: ``n^T S n``."""
-    S = points.cov.take(pos, axis=0).reshape(-1, 4)
-    return S[:, 0] * c * c + (S[:, 1] + S[:, 2]) * c * s + S[:, 3] * s * s
+    return _along_normal(points.cov.take(pos, axis=0).reshape(-1, 4), c, s)
 
 
 def _tls_lines(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -942,13 +951,6 @@ def _two_line_break(xy: np.ndarray) -> int:
     return int(np.argmin(cost)) + 2
 
 
-def _sized(arrays: Sequence[np.ndarray]) -> np.ndarray:
-    """The group bounds of ``arrays`` laid end to end (as :func:`_flatten` returns them)."""
-    bounds = np.zeros(len(arrays) + 1, dtype=np.intp)
-    np.cumsum([a.size for a in arrays], out=bounds[1:])
-    return bounds
-
-
 def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
                        criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
     """Split groups whose residuals their points' noise cannot explain.
@@ -986,11 +988,17 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
         sorted), ``dropped_indices`` (members of pieces below ``min_points``,
         sorted).
     """
+    return _on_sorted(groups, lambda members: _split_inconsistent(points, members, criteria)[0])
+
+
+def _on_sorted(groups: Sequence[Any], stage: Callable[[list[np.ndarray]], StageResult]) -> StageResult:
+    """Run ``stage`` on the groups' non-empty index arrays sorted by first beam.
+
+    An empty group has nothing to test or join; it stays, in front.
+    """
     arrays = [_indices_of(g) for g in groups]
-    # An empty group has nothing to test; it stays, in front.
     empty = [a for a in arrays if a.size == 0]
-    members = sorted((a for a in arrays if a.size), key=lambda a: (int(a[0]), int(a[-1])))
-    result = _split_inconsistent(points, members, criteria)[0]
+    result = stage(sorted((a for a in arrays if a.size), key=lambda a: (int(a[0]), int(a[-1]))))
     return StageResult(tuple(empty) + result.items, result.diagnostics) if empty else result
 
 
@@ -1100,12 +1108,7 @@ def merge_consistent(points: ScanPoints, groups: Sequence[Any], criteria: Segmen
         ``diagnostics``: ``n_merged``, ``merged_ranges`` (the first and last
         beam of every union, sorted).
     """
-    arrays = [_indices_of(g) for g in groups]
-    # An empty group joins nothing; it stays, in front.
-    empty = [a for a in arrays if a.size == 0]
-    members = sorted((a for a in arrays if a.size), key=lambda a: (int(a[0]), int(a[-1])))
-    result = _merge_consistent(points, members, criteria, gate)
-    return StageResult(tuple(empty) + result.items, result.diagnostics) if empty else result
+    return _on_sorted(groups, lambda members: _merge_consistent(points, members, criteria, gate))
 
 
 def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: SegmentCriteria, gate: Gate | None,
@@ -1133,13 +1136,12 @@ def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: S
         if todo:
             unions = [_union_of(members[which[t]], members[which[t] + 1]) for t in todo]
             u_flat, u_bounds = _flatten(points, unions)
-            sizes = np.diff(u_bounds)
             T_union = _residual_sums(points, u_flat, u_bounds, consistency)
             T_sides = np.array([own[which[t]] + own[which[t] + 1] for t in todo])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                whole = T_union / chi2_thresholds(consistency.alpha, np.maximum(sizes - 2, 1))
+            whole = _consistency_ratio(points, u_flat, u_bounds, consistency, T_union)
+            with np.errstate(invalid="ignore"):
                 kink = np.maximum(T_union - T_sides, 0.0) / kink_limit
-            ratio = np.where(np.isnan(whole) | np.isnan(kink), np.inf, np.maximum(whole, kink))
+            ratio = np.where(np.isnan(kink), np.inf, np.maximum(whole, kink))
             for t, r, u, T in zip(todo, ratio.tolist(), unions, T_union.tolist()):
                 out[t] = (r, u, T)
         return out
