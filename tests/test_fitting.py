@@ -494,8 +494,12 @@ def test_properties_of_fitted_lines(rho, theta, n, seed, length):
         assert -np.pi < ln.theta <= np.pi
         np.testing.assert_array_equal(ln.cov, ln.cov.T)
         assert np.linalg.eigvalsh(ln.cov).min() >= -1e-12 * np.abs(ln.cov).max()
-        assert rev.rho == pytest.approx(ln.rho, rel=1e-9, abs=1e-12)
-        assert abs(angle_difference(rev.theta, ln.theta)) < 1e-9
+        # Order only changes round-off. An ill-conditioned fit (three points
+        # over 5 cm with 2 cm noise: sigma_rho 2.5 m) amplifies it, so the
+        # tolerance is a millionth of the line's own standard deviation too.
+        sd_rho, sd_theta = np.sqrt(np.diag(ln.cov))
+        assert abs(rev.rho - ln.rho) <= max(1e-9 * ln.rho, 1e-12, 1e-6 * sd_rho)
+        assert abs(angle_difference(rev.theta, ln.theta)) <= max(1e-9, 1e-6 * sd_theta)
         np.testing.assert_allclose(rev.cov, ln.cov, rtol=1e-7, atol=1e-12 * np.abs(ln.cov).max())
     r, th, c = F.two_point_lines(xy[:1], xy[-1:], cov[:1], cov[-1:])
     assert r[0] >= 0 and -np.pi < th[0] <= np.pi
