@@ -26,8 +26,9 @@ change results on purpose; they are switched off here
 (``SegmentCriteria(consistency_gate=None, end_gate=None,
 assign_corners=False, drop_duplicates=False)``), and so is RANSAC's
 default pair window (``pair_window=None``, the thesis's draw, which was the
-default then), so the references still check that everything else gives
-what it gave before.
+default then), and EM's convergence threshold (``conv_diff=0.01``, §8.1,
+the default then), so the references still check that everything else
+gives what it gave before.
 """
 
 from __future__ import annotations
@@ -44,10 +45,12 @@ from probseg.pipeline import segment
 from probseg.postprocess import SegmentCriteria
 
 #: The pipeline as it was when the references were made: without the
-#: consistency stages, and RANSAC drawing its pairs from all points.
+#: consistency stages, RANSAC drawing its pairs from all points, and EM
+#: converging at 0.01 m.
 REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
                                      drop_duplicates=False)
-REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None}}
+REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None},
+                    "em": {"conv_diff": 0.01}}
 
 DATA = Path(__file__).resolve().parent / "data"
 SIM_REFERENCE = DATA / "speed_reference.npz"
