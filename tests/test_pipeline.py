@@ -43,7 +43,11 @@ COVARIANCE_ALPHA = 0.0027
 
 
 # -- simulated scenes -------------------------------------------------------------
-N_SCENE_SCANS = 8
+#: Scans per world: 90-260 walls and 100-600 segments a world, so that a rate
+#: 0.03 from its target does not pass or fail by the draw of the scans. At 8
+#: scans, EM in the laboratory and Split & Merge on the random polygons met
+#: the targets; at 24 (and on 40 scans of another seed) they did not.
+N_SCENE_SCANS = 24
 
 
 @functools.cache
@@ -129,6 +133,7 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
 KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
+    ("random_polygons", "split_merge-euclidean"),
     ("random_polygons", "ransac-euclidean"),
     ("random_polygons", "split_ransac-euclidean"),
     ("random_polygons", "hough_revote-euclidean"),
