@@ -165,6 +165,34 @@ def _variances(alpha: np.ndarray, cov: np.ndarray | None, sigma: float, model_si
     return np.maximum(s2, floor * floor) if floor > 0 else s2
 
 
+#: Below this argument numpy's vectorised exp leaves its fast path (the
+#: result is subnormal or zero), 15-100 times slower per element.
+_EXP_FAST_MIN = -700.0
+#: At and below this argument exp is exactly 0 in float64.
+_EXP_ZERO_AT = -746.0
+
+
+def _exp_in_place(x: np.ndarray) -> np.ndarray:
+    """``np.exp(x, out=x)``, the same values, without numpy's slow path.
+
+    In the E-step most points lie metres from most lines, where the Gaussian
+    underflows: with sigma = 0.02 m every point beyond 0.77 m of a line. Such
+    arguments are set to a fast one and their exact results (0, or the rare
+    subnormal) put back.
+    """
+    low = x < _EXP_FAST_MIN
+    if not low.any():
+        return np.exp(x, out=x)
+    band = low & (x > _EXP_ZERO_AT)
+    subnormal = np.exp(x[band]) if band.any() else None
+    np.maximum(x, _EXP_FAST_MIN, out=x)
+    np.exp(x, out=x)
+    x[low] = 0.0
+    if subnormal is not None:
+        x[band] = subnormal
+    return x
+
+
 def em_expectations(xy: np.ndarray, alpha: np.ndarray, beta: np.ndarray, s2: np.ndarray | float,
                     z_max: float) -> tuple[np.ndarray, np.ndarray]:
     """E-step (eqs. 63-64): responsibilities ``E (N, J)`` and phantom ``Ep (N,)``.
@@ -180,15 +208,32 @@ def em_expectations(xy: np.ndarray, alpha: np.ndarray, beta: np.ndarray, s2: np.
     z_max : float
         Range of the phantom's uniform density, m.
     """
-    d = xy @ alpha.T - beta[None, :]
-    P = np.exp(-0.5 * d * d / s2) / np.sqrt(2.0 * np.pi * s2)
+    d = xy @ alpha.T
+    d -= beta[None, :]
+    # exp(-0.5 d^2 / s2) / sqrt(2 pi s2) in place, in that order of operations.
+    P = d * -0.5
+    P *= d
+    P /= s2
+    _exp_in_place(P)
+    P /= np.sqrt(2.0 * np.pi * s2)
     p_star = 1.0 / z_max
     den = p_star + P.sum(axis=1)
-    return P / den[:, None], p_star / den
+    P /= den[:, None]
+    return P, p_star / den
 
 
-def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _point_moments(xy: np.ndarray) -> np.ndarray:
+    """``(x, y, x^2, xy, y^2)`` of every point, (N, 5): what the M-step weighs."""
+    x, y = xy[:, 0], xy[:, 1]
+    return np.column_stack((x, y, x * x, x * y, y * y))
+
+
+def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray,
+            moments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M-step (corrected eqs. 65-75) for all lines at once.
+
+    ``moments`` is :func:`_point_moments` of ``xy``, which does not change
+    between passes (computed here when not given).
 
     Returns
     -------
@@ -200,12 +245,12 @@ def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray) -> tuple[np.nd
     support = W.sum(axis=0)
     ok = support > _TINY
     Wn = W / np.where(ok, support, 1.0)[None, :]  # normalised: tiny weights keep full precision
-    zbar = Wn.T @ xy  # (J, 2) weighted means
-    x, y = xy[:, 0], xy[:, 1]
+    M = Wn.T @ (_point_moments(xy) if moments is None else moments)  # (J, 5), one product
+    zbar = M[:, :2]  # weighted means
     # Weighted scatter A_j = sum w z z^T - zbar zbar^T (per unit weight).
-    a11 = Wn.T @ (x * x) - zbar[:, 0] ** 2
-    a12 = Wn.T @ (x * y) - zbar[:, 0] * zbar[:, 1]
-    a22 = Wn.T @ (y * y) - zbar[:, 1] ** 2
+    a11 = M[:, 2] - zbar[:, 0] ** 2
+    a12 = M[:, 3] - zbar[:, 0] * zbar[:, 1]
+    a22 = M[:, 4] - zbar[:, 1] ** 2
     spread = np.hypot(a11 - a22, 2.0 * a12)
     directed = spread > 1e-12 * np.maximum(a11 + a22, _TINY)
     phi = 0.5 * np.arctan2(2.0 * a12, a11 - a22)  # major axis; the normal is perpendicular
@@ -230,6 +275,9 @@ def _drop_equal(alpha: np.ndarray, beta: np.ndarray, support: np.ndarray, equ_di
     same_angle = np.abs(cosang) >= np.cos(equ_angle)
     same_offset = np.abs(beta[:, None] - sign * beta[None, :]) <= equ_diff
     equal = same_angle & same_offset
+    np.fill_diagonal(equal, False)
+    if not equal.any():  # the common case: no pair to resolve
+        return keep
     for j in np.argsort(-support, kind="stable"):
         if keep[j]:
             twins = equal[j] & keep
@@ -255,8 +303,6 @@ def _drop_covered(points: ScanPoints, alpha: np.ndarray, beta: np.ndarray, E: np
     best = np.argmax(E, axis=1)
     mine = E[np.arange(E.shape[0]), best] > Ep
     votes = np.bincount(best[mine], minlength=J)
-    order = np.argsort(votes, kind="stable")
-    members_of = {int(j): np.flatnonzero(mine & (best == j)) for j in order}
     # accepted[i, k]: does line k explain point i (only the points that have a line).
     rows = np.flatnonzero(mine)
     xy = points.xy[rows]
@@ -269,15 +315,22 @@ def _drop_covered(points: ScanPoints, alpha: np.ndarray, beta: np.ndarray, E: np
     else:
         r = np.repeat(points.ranges[rows], J)
         ok = np.asarray(gate.accept(d.ravel(), ranges=r), dtype=bool).reshape(d.shape)
-    where = np.full(E.shape[0], -1)
-    where[rows] = np.arange(rows.size)
-    for j in order:
-        members = members_of[int(j)]
+    owner = best[rows]
+    # With every other line in the model, is each point explained by one of
+    # them? Lines only leave, so a line not covered now is never covered:
+    # when none is, the visit below would drop nothing (the common case).
+    by_others = ok.sum(axis=1) - ok[np.arange(rows.size), owner] > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        covered_at_most = np.bincount(owner, weights=by_others, minlength=J) / votes
+    if not np.any(covered_at_most >= share):
+        return keep
+    for j in np.argsort(votes, kind="stable"):
+        mask = owner == j
         others = keep.copy()
         others[j] = False
-        if members.size == 0 or not others.any():
+        if votes[j] == 0 or not others.any():
             continue
-        if np.mean(ok[where[members]][:, others].any(axis=1)) >= share:
+        if np.mean(ok[mask][:, others].any(axis=1)) >= share:
             keep[j] = False
     return keep
 
@@ -402,13 +455,14 @@ def em_fit(
     history[0] = np.column_stack((beta, np.arctan2(alpha[:, 1], alpha[:, 0])))
     dropped_zero = dropped_equal = 0
     converged = J0 == 0 or z.shape[0] == 0
+    moments = _point_moments(z)
     n_pass = 0
     while not converged and n_pass < max_iterations and beta.size:
         n_pass += 1
         s2 = _variances(alpha, C, sigma, model_sigma, sigma_floor)
         E, _ = em_expectations(z, alpha, beta, s2, z_max)
         W = E / s2 if C is not None else E
-        new_alpha, new_beta, support = _m_step(z, W, alpha)
+        new_alpha, new_beta, support = _m_step(z, W, alpha, moments)
         moved = np.hypot(*(new_beta[:, None] * new_alpha - beta[:, None] * alpha).T)
         turned = np.arccos(np.clip(np.einsum("ij,ij->i", new_alpha, alpha), -1.0, 1.0))
         keep = support > 0.0
