@@ -324,3 +324,15 @@ def test_em_and_hough_defaults_reach_long_range_walls():
         g = segmenter.groups(pts, rng=np.random.default_rng(1))
         biggest = max(g.groups, key=len)
         assert len(biggest) >= 0.9 * a.size, type(segmenter).__name__
+
+
+def test_the_fast_exp_gives_numpys_values_bit_for_bit():
+    from probseg.segmenters.em import _exp_in_place
+
+    # Across the fast range, the subnormal band (-745 to -708) and exact zeros.
+    x = np.concatenate((np.linspace(-800.0, 5.0, 200_001), [-np.inf, -1e300, -700.0, -745.13, -745.14]))
+    y = x.copy()
+    _exp_in_place(y)
+    np.testing.assert_array_equal(y, np.exp(x))
+    z = np.array([-1.0, 0.0, 2.0])  # nothing below the fast range
+    np.testing.assert_array_equal(_exp_in_place(z.copy()), np.exp(z))
