@@ -154,15 +154,34 @@ def _as_model(lines: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack((np.cos(rt[:, 1]), np.sin(rt[:, 1]))), rt[:, 0].copy()
 
 
-def _variances(alpha: np.ndarray, cov: np.ndarray | None, sigma: float, model_sigma: float,
+def _covariance_parts(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(S_00, 2 S_01, S_11)`` of (N, 2, 2) covariances as contiguous columns (N, 1)."""
+    return (np.ascontiguousarray(cov[:, 0, 0])[:, None], (2.0 * cov[:, 0, 1])[:, None],
+            np.ascontiguousarray(cov[:, 1, 1])[:, None])
+
+
+def _variances(alpha: np.ndarray, cov: np.ndarray | tuple | None, sigma: float, model_sigma: float,
                floor: float = 0.0) -> np.ndarray | float:
-    """``s_ij^2``: sigma^2, or ``max(alpha_j^T Cov_i alpha_j + model_sigma^2, floor^2)`` (N, J)."""
+    """``s_ij^2``: sigma^2, or ``max(alpha_j^T Cov_i alpha_j + model_sigma^2, floor^2)`` (N, J).
+
+    ``cov`` is (N, 2, 2), or its :func:`_covariance_parts` when the caller
+    evaluates many models against the same points.
+    """
     if cov is None:
         return sigma * sigma
+    cxx, cxy2, cyy = _covariance_parts(cov) if isinstance(cov, np.ndarray) else cov
     c, s = alpha[:, 0][None, :], alpha[:, 1][None, :]
-    s2 = (cov[:, 0, 0][:, None] * c * c + 2.0 * cov[:, 0, 1][:, None] * c * s
-          + cov[:, 1, 1][:, None] * s * s + model_sigma * model_sigma)
-    return np.maximum(s2, floor * floor) if floor > 0 else s2
+    # S_00 c c + 2 S_01 c s + S_11 s s + model_sigma^2, term by term in place.
+    s2 = cxx * c
+    s2 *= c
+    t = cxy2 * c
+    t *= s
+    s2 += t
+    np.multiply(cyy, s, out=t)
+    t *= s
+    s2 += t
+    s2 += model_sigma * model_sigma
+    return np.maximum(s2, floor * floor, out=s2) if floor > 0 else s2
 
 
 #: Below this argument numpy's vectorised exp leaves its fast path (the
@@ -456,6 +475,7 @@ def em_fit(
     dropped_zero = dropped_equal = 0
     converged = J0 == 0 or z.shape[0] == 0
     moments = _point_moments(z)
+    C = None if C is None else _covariance_parts(C)
     n_pass = 0
     while not converged and n_pass < max_iterations and beta.size:
         n_pass += 1
@@ -472,7 +492,8 @@ def em_fit(
         keep[np.flatnonzero(keep)[~eq]] = False
         converged = bool(np.all((moved[keep] <= conv_diff) & (turned[keep] <= conv_diff)))
         alpha, beta, ids = new_alpha[keep], new_beta[keep], ids[keep]
-        history[n_pass, ids] = np.column_stack((beta, np.arctan2(alpha[:, 1], alpha[:, 0])))
+        history[n_pass, ids, 0] = beta
+        history[n_pass, ids, 1] = np.arctan2(alpha[:, 1], alpha[:, 0])
     s2 = _variances(alpha, C, sigma, model_sigma, sigma_floor)
     E, Ep = em_expectations(z, alpha, beta, s2, z_max)
     return EMFit(alpha=alpha, beta=beta, responsibilities=E, phantom=Ep, iterations=n_pass,
