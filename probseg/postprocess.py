@@ -757,21 +757,59 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     return StageResult(tuple(arrays), {"n_trimmed": len(trimmed), "trimmed_indices": lost})
 
 
-def _trim_unions(points: ScanPoints, joined: StageResult, ends: StageResult,
-                 criteria: SegmentCriteria) -> tuple[StageResult, StageResult]:
-    """:func:`trim_ends` on the unions :func:`merge_consistent` made; its report folded into ``ends``'s."""
-    arrays = list(joined.items)
-    made = set(joined.diagnostics["merged_ranges"])
+def _trim_lines(points: ScanPoints, groups: Sequence[np.ndarray], criteria: SegmentCriteria) -> StageResult:
+    """:func:`trim_ends` where the group, trimmed, is one line (the test of :func:`split_inconsistent`).
+
+    The end test compares an end with the line of the other members, which
+    is only a reference when they are one line. A group that fails the
+    consistency test because of a foreign point or two at an end passes it
+    once they are trimmed, and keeps the trim. A group that fails it for a
+    reason inside (a door leaf, its jamb and the wall beyond) would instead
+    lose up to ``max_end_trim`` good points at each outer end to a line
+    between its walls: it keeps its ends, :func:`split_inconsistent` cuts it,
+    and its pieces are tested then (:func:`_trim_made`). Without a
+    consistency gate every trim is kept.
+    """
+    arrays = [_indices_of(g) for g in groups]
+    tested = trim_ends(points, arrays, criteria)
+    gate = criteria.consistency_gate
+    changed = [k for k, (a, b) in enumerate(zip(arrays, tested.items)) if a.size != b.size]
+    if gate is None or not changed:
+        return tested
+    flat, bounds = _flatten(points, [tested.items[k] for k in changed])
+    still_bent = [k for k, r in zip(changed, _consistency_ratio(points, flat, bounds, gate).tolist()) if r > 1.0]
+    if not still_bent:
+        return tested
+    kept = list(tested.items)
+    for k in still_bent:
+        kept[k] = arrays[k]
+    gone = [np.setdiff1d(arrays[k], kept[k], assume_unique=True) for k in changed if k not in still_bent]
+    lost = np.unique(np.concatenate(gone)) if gone else np.empty(0, np.intp)
+    n = sum(int(g.size) for g in gone)
+    return StageResult(tuple(kept), {"n_trimmed": n, "trimmed_indices": lost})
+
+
+def _trim_made(points: ScanPoints, stage: StageResult, ranges: Sequence[tuple[int, int]], ends: StageResult,
+               criteria: SegmentCriteria) -> tuple[StageResult, StageResult, bool]:
+    """:func:`trim_ends` on the groups of ``stage`` spanning ``ranges`` (first, last beam).
+
+    The groups a later stage made (the pieces of :func:`split_inconsistent`,
+    the unions of :func:`merge_consistent`) have ends that the first end test
+    never saw. The report is folded into ``ends``'s; the last value says
+    whether any member left.
+    """
+    arrays = list(stage.items)
+    made = set(ranges)
     which = [k for k, a in enumerate(arrays) if a.size and (int(a[0]), int(a[-1])) in made]
     again = trim_ends(points, [arrays[k] for k in which], criteria)
     if not again.diagnostics["n_trimmed"]:
-        return ends, joined
+        return ends, stage, False
     for k, a in zip(which, again.items):
         arrays[k] = a
     report = {"n_trimmed": ends.diagnostics["n_trimmed"] + again.diagnostics["n_trimmed"],
               "trimmed_indices": np.union1d(ends.diagnostics["trimmed_indices"],
                                             again.diagnostics["trimmed_indices"])}
-    return StageResult(ends.items, report), StageResult(tuple(arrays), joined.diagnostics)
+    return StageResult(ends.items, report), StageResult(tuple(arrays), stage.diagnostics), True
 
 
 # -- stage 3: line fits ----------------------------------------------------------
@@ -985,8 +1023,9 @@ def split_inconsistent(points: ScanPoints, groups: Sequence[Any],
         ``items``: the groups' beam index arrays sorted by first beam index.
         ``diagnostics``: ``n_inconsistent`` groups, ``n_splits``,
         ``split_after`` (the beam index ending the first piece of every cut,
-        sorted), ``dropped_indices`` (members of pieces below ``min_points``,
-        sorted).
+        sorted), ``piece_ranges`` (the first and last beam of every piece a
+        cut made and kept, sorted), ``dropped_indices`` (members of pieces
+        below ``min_points``, sorted).
     """
     return _on_sorted(groups, lambda members: _split_inconsistent(points, members, criteria)[0])
 
@@ -1006,7 +1045,8 @@ def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
                         criteria: SegmentCriteria) -> tuple[StageResult, list[float] | None]:
     """:func:`split_inconsistent` on index arrays, with each output group's ``T`` (None when off)."""
     gate = criteria.consistency_gate
-    empty = {"n_inconsistent": 0, "n_splits": 0, "split_after": [], "dropped_indices": np.empty(0, np.intp)}
+    empty = {"n_inconsistent": 0, "n_splits": 0, "split_after": [], "piece_ranges": [],
+             "dropped_indices": np.empty(0, np.intp)}
     if gate is None or not arrays:
         return StageResult(tuple(arrays), empty), None
     flat, bounds = _flatten(points, arrays)
@@ -1019,6 +1059,7 @@ def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
     failing = [flat[b[k]:b[k + 1]] for k in np.flatnonzero(bad).tolist()]
     cuts: list[int] = []
     dropped: list[np.ndarray] = []
+    piece_ranges: list[tuple[int, int]] = []
     while failing:
         pieces = []
         for pos in failing:
@@ -1034,12 +1075,15 @@ def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
         p_flat, p_bounds = np.concatenate(pieces), _sized(pieces)
         p_T = _residual_sums(points, p_flat, p_bounds, gate)
         again = (_consistency_ratio(points, p_flat, p_bounds, gate, p_T) > 1.0).tolist()
-        out.extend((points.indices.take(p), t) for p, t, failed in zip(pieces, p_T.tolist(), again) if not failed)
+        made = [(points.indices.take(p), t) for p, t, failed in zip(pieces, p_T.tolist(), again) if not failed]
+        out.extend(made)
+        piece_ranges.extend((int(a[0]), int(a[-1])) for a, _ in made)
         failing = [p for p, failed in zip(pieces, again) if failed]
     out.sort(key=lambda at: (int(at[0][0]), int(at[0][-1])))
     lost = np.unique(points.indices.take(np.concatenate(dropped))) if dropped else np.empty(0, np.intp)
     result = StageResult(tuple(a for a, _ in out), {"n_inconsistent": int(bad.sum()), "n_splits": len(cuts),
-                                                    "split_after": sorted(cuts), "dropped_indices": lost})
+                                                    "split_after": sorted(cuts), "piece_ranges": sorted(piece_ranges),
+                                                    "dropped_indices": lost})
     return result, [t for _, t in out]
 
 
@@ -1638,14 +1682,23 @@ def postprocess(
     split = _split_gaps(points, groups, criteria, gate, as_arrays=True)
     unique, n_duplicates = _drop_duplicates(split.items) if criteria.drop_duplicates else (list(split.items), 0)
     corners = assign_corners(points, unique, criteria)
-    ends = trim_ends(points, corners.items, criteria)
+    ends = _trim_lines(points, corners.items, criteria)
     small = drop_small(ends.items, criteria)
     consistent, sums = _split_inconsistent(points, [_indices_of(g) for g in small.items], criteria)
+    if consistent.diagnostics["n_splits"]:
+        # A cut between a door leaf and the wall beyond can leave the jamb's
+        # points at the leaf's new end: the end test again, on the pieces.
+        ends, consistent, trimmed = _trim_made(points, consistent, consistent.diagnostics["piece_ranges"],
+                                               ends, criteria)
+        if trimmed:  # their statistics changed, and a trimmed start can move a piece in beam order
+            sums = None
+            consistent = StageResult(tuple(sorted(consistent.items, key=lambda a: (int(a[0]), int(a[-1])))),
+                                     consistent.diagnostics)
     joined = _merge_consistent(points, list(consistent.items), criteria, gate, sums)
     if joined.diagnostics["n_merged"]:
         # A union can end in the few points of a door jamb that its smaller
         # side carried in: the end test again, on the unions only.
-        ends, joined = _trim_unions(points, joined, ends, criteria)
+        ends, joined, _ = _trim_made(points, joined, joined.diagnostics["merged_ranges"], ends, criteria)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, joined.items)

@@ -210,6 +210,36 @@ def test_an_end_point_of_the_next_wall_is_trimmed(rng):
     assert trim_ends(pts, [group(caught)], SegmentCriteria(end_gate=None)).diagnostics["n_trimmed"] == 0
 
 
+# A door leaf x = 1.1, its 15 cm jamb along y = 0.2 and the wall x = 0.95
+# beyond, seen from the origin: the jamb's three beams lie between the faces.
+JAMB = [((1.1, -1.5), (1.1, 0.2)), ((1.1, 0.2), (0.95, 0.2)), ((0.95, 0.2), (0.95, 1.5))]
+
+
+def test_a_leaf_its_jamb_and_the_wall_beyond_end_on_their_own_lines():
+    # One group holds all three. The end test must not trim the faces'
+    # outer ends against a line between them, and the cut that separates
+    # the faces must not leave the jamb's beams at a face's new end.
+    n_scans = 30
+    off = outside = lost = 0
+    for seed in range(n_scans):
+        pts, ids = noisy_points(JAMB, np.random.default_rng(seed))
+        out = postprocess(pts, [group(pts.indices[ids >= 0])])
+        for s in out.segments:
+            pos = pts.positions_of(s.indices)
+            wall = int(np.bincount(ids[pos]).argmax())
+            assert wall in (0, 2)
+            rho = 1.1 if wall == 0 else 0.95
+            off += bool(np.any(np.abs(pts.xy[pos, 0] - rho) > 4 * SICK_NOISE))
+            outside += not within_3_sigma(s.line, rho, 0.0)
+        faces = pts.indices[(ids == 0) | (ids == 2)]
+        lost += np.setdiff1d(faces, np.concatenate([s.indices for s in out.segments])).size
+    # Before: 25 of 60 segments held a jamb beam 4 sigma off, 12 lines were
+    # outside 3 sigma and 100 face beams were trimmed.
+    assert off == 0
+    assert lost == 0
+    assert outside <= 0.1 * 2 * n_scans, outside
+
+
 def test_clean_wall_ends_are_rarely_trimmed(rng):
     from probseg.postprocess import trim_ends
 
