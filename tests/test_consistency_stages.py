@@ -233,8 +233,8 @@ def test_a_leaf_its_jamb_and_the_wall_beyond_end_on_their_own_lines():
             outside += not within_3_sigma(s.line, rho, 0.0)
         faces = pts.indices[(ids == 0) | (ids == 2)]
         lost += np.setdiff1d(faces, np.concatenate([s.indices for s in out.segments])).size
-    # Before: 25 of 60 segments held a jamb beam 4 sigma off, 12 lines were
-    # outside 3 sigma and 100 face beams were trimmed.
+    # Before: 26 of 60 segments held a jamb beam 4 sigma off, 13 lines were
+    # outside 3 sigma and 104 face beams were trimmed (now 0, 1 and 0).
     assert off == 0
     assert lost == 0
     assert outside <= 0.1 * 2 * n_scans, outside
