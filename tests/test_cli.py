@@ -276,10 +276,12 @@ def test_cli_reader_options_on_a_carmen_log(carmen_path, npz_path, capsys):
     # The simulator's no-return beams come back as the sentinel and are not used ...
     assert objs[0]["n_valid"] < objs[0]["n_beams"]
     assert objs[0]["removed"]["range_filter"]["sentinel"] == objs[0]["n_beams"] - objs[0]["n_valid"]
-    # ... unless the sentinel test is switched off: then 81.91 m is a reading like any other.
+    # ... unless the sentinel test is switched off: then 81.91 m is a reading like any other, here one
+    # beyond the range_max that the writer declared in the log.
     assert main(["segment", str(carmen_path), "--sentinel", "none", "--limit", "1"]) == 0
     (plain,) = read_lines(capsys.readouterr().out)
-    assert plain["n_valid"] == plain["n_beams"]
+    assert plain["n_valid"] == objs[0]["n_valid"]
+    assert plain["removed"]["range_filter"] == {"above_max": objs[0]["n_beams"] - objs[0]["n_valid"]}
     for argv, needle in (
         ([str(carmen_path), "--topic", "/scan"], "--topic is for ROS bags"),
         ([str(npz_path), "--sentinel", "auto"], "--sentinel is for CARMEN logs"),

@@ -289,6 +289,10 @@ def _bad_cases():
         "truncated rawlaser": ("RAWLASER1 0 -0.5 0.5 0.1 8.0 0.01 0 6 1 2\n", "truncated RAWLASER1"),
         "non-finite pose": (_flaser([1.0] * 180, pose=("nan", 0, 0)), "pose must be finite"),
         "non-finite timestamp": (_flaser([1.0] * 180, tail=" nan host 1.0"), "timestamp .* must be finite"),
+        "declaration not a number": ("# probseg: range_min x range_max 30\n", r"field 4 \('x'\) is not a number"),
+        "declaration interval": ("# probseg: range_min 5 range_max 1\n", "need 0 <= range_min < range_max"),
+        "declaration key": ("# probseg: range_min 0 range_max 1 colour red\n", "unknown key 'colour'"),
+        "declaration missing key": ("# probseg: range_max 1\n", "missing range_min"),
     }
 
 
@@ -473,3 +477,81 @@ def test_a_few_invalid_beams_written_by_probseg_read_back_invalid(tmp_path):
     back = list(read_carmen(path))[0]
     assert back.n_valid == scan.n_valid == 176
     assert set(np.flatnonzero(~back.valid)) == {3, 50, 51, 120, 170}
+
+
+# ---------------------------------------------------------------------------
+# the range interval: no CARMEN laser message has a range_min field
+
+
+def _robotlaser_scan(rng, range_min=0.1, range_max=20.0, n=100):
+    r = rng.uniform(0.5, 10.0, n)
+    r[[3, 50]] = np.inf
+    return Scan.from_laserscan(r, -1.2, 0.021, range_min, range_max, timestamp=5.0, pose=[0, 0, 0],
+                               odom_pose=[1, 1, 1])
+
+
+@pytest.mark.parametrize("message", ["FLASER", "ROBOTLASER1"])
+def test_round_trip_keeps_range_min_and_range_max(tmp_path, rng, message):
+    """FLASER has no interval field at all; ROBOTLASER1's maximum_range holds the sentinel."""
+    if message == "FLASER":
+        scans = [s.replace(range_min=rmin, range_max=rmax)
+                 for s, (rmin, rmax) in zip(_scans(rng, n_scans=3), [(0.1, 30.0), (0.1, 30.0), (0.0225, math.inf)])]
+    else:
+        scans = [_robotlaser_scan(rng, 0.1, 30.0), _robotlaser_scan(rng, 0.1, 30.0), _robotlaser_scan(rng, 0.3, 8.5)]
+    path = tmp_path / "interval.log"
+    write_carmen(path, scans, message=message, precision=None)
+    declarations = [line for line in path.read_text().splitlines() if line.startswith("# probseg:")]
+    assert len(declarations) == 2  # one per change, not one per scan
+    reader = read_carmen(path)
+    back = list(reader)
+    assert [(b.range_min, b.range_max) for b in back] == [(a.range_min, a.range_max) for a in scans]
+    for a, b in zip(scans, back):
+        np.testing.assert_array_equal(b.valid, a.valid)
+    assert reader.summary.range_min_sources == {"declared": 3}
+    assert reader.summary.range_max_sources == {"declared": 3}
+    assert not any("range_min" in n for n in reader.summary.notices)
+
+
+def test_foreign_log_range_min_is_the_documented_default(tmp_path):
+    raw = "RAWLASER1 0 -0.5 0.5 0.1 8.0 0.01 0 3 0.05 2 3 0 1.0 h 1.0\n"
+    path = _write(tmp_path, _flaser([1.0] * 180) + raw)
+    reader = read_carmen(path, sentinel=None)
+    flaser, rawlaser = list(reader)
+    assert flaser.range_min == rawlaser.range_min == 0.0
+    assert (flaser.range_max, rawlaser.range_max) == (math.inf, 8.0)
+    assert rawlaser.status[0] == BeamStatus.VALID
+    summary = reader.summary
+    assert summary.range_min_sources == {"default": 2}
+    assert summary.range_max_sources == {"none": 1, "maximum_range": 1}
+    assert any("no range_min field" in n and "range_min=" in n for n in summary.notices)
+    user = read_carmen(path, sentinel=50.0, range_min=0.1)
+    flaser, rawlaser = list(user)
+    assert flaser.range_min == rawlaser.range_min == 0.1 and rawlaser.status[0] == BeamStatus.BELOW_MIN
+    assert user.summary.range_min_sources == {"user": 2}
+    assert user.summary.range_max_sources == {"sentinel": 1, "maximum_range": 1}
+    assert not any("range_min" in n for n in user.summary.notices)
+
+
+def test_reader_options_override_the_declaration(tmp_path, rng):
+    scan = _robotlaser_scan(rng, 0.1, 30.0)
+    path = tmp_path / "declared.log"
+    write_carmen(path, [scan])
+    reader = read_carmen(path, range_min=0.6, range_max=9.0)
+    (back,) = list(reader)
+    assert (back.range_min, back.range_max) == (0.6, 9.0)
+    assert reader.summary.range_min_sources == reader.summary.range_max_sources == {"user": 1}
+    r = scan.ranges
+    assert np.all(back.status[scan.valid & (r < 0.6)] == BeamStatus.BELOW_MIN)
+    assert np.all(back.status[scan.valid & (r > 9.0)] == BeamStatus.ABOVE_MAX)
+
+
+def test_bad_declaration_lenient_falls_back_to_the_defaults(tmp_path):
+    good = _flaser([1.0] * 180)
+    path = _write(tmp_path, "# probseg: range_min 0.5 range_max 20\n" + good
+                  + "# probseg: range_min 0.5 range_max nope\n" + good)
+    reader = read_carmen(path, strict=False, sentinel=None)
+    with pytest.warns(ProbsegWarning, match="log.log:3: .*'nope'"):
+        first, second = list(reader)
+    assert (first.range_min, first.range_max) == (0.5, 20.0)
+    assert (second.range_min, second.range_max) == (0.0, math.inf)
+    assert reader.summary.range_min_sources == {"declared": 1, "default": 1}

@@ -47,11 +47,18 @@ __all__ = [
     "flaser_geometry",
 ]
 
-#: Laser messages that become scans.
 #: The comment line :func:`write_carmen` puts first (followed by the value);
 #: the reader takes that value as the file's "no return" sentinel.
 _WRITER_HEADER = ["written", "by", "probseg:", "invalid", "readings", "are", "written", "as"]
+#: Second token of a ``# probseg: key value ...`` comment, in which
+#: :func:`write_carmen` declares the scan attributes that no CARMEN laser
+#: message has a field for. A declaration holds for the laser lines below it,
+#: up to the next one.
+_DECLARATION_TAG = "probseg:"
+#: The keys of a declaration, all required.
+_DECLARED_KEYS: tuple[str, ...] = ("range_min", "range_max")
 
+#: Laser messages that become scans.
 LASER_TYPES: tuple[str, ...] = ("FLASER", "RAWLASER1", "RAWLASER2", "RAWLASER3", "RAWLASER4", "ROBOTLASER1")
 #: Non-laser messages that are recognised and skipped on purpose (counted).
 IGNORED_TYPES: frozenset[str] = frozenset({"ODOM", "PARAM", "NEFF", "SYNC", "TRUEPOS"})
@@ -66,6 +73,12 @@ _BLANK = "<blank>"
 _MAX_PROBLEMS = 1000  # line problems kept with their line numbers; all are counted
 _MAX_WARNINGS = 20  # bad-line warnings issued one by one before they are only counted
 _DEG = math.pi / 180.0
+#: The reader's default sentinel tolerance, m; the writer keeps valid ranges out of it.
+_TOLERANCE = 0.02
+_NO_RANGE_MIN = (
+    "CARMEN laser messages have no range_min field: scans without a probseg declaration get "
+    "range_min = 0.0 m (pass range_min= to choose one)"
+)
 
 
 # ---------------------------------------------------------------------------
@@ -168,6 +181,15 @@ class CarmenSummary:
         The detector's evidence when ``sentinel="auto"``.
     invalid_beams : dict of str to int
         Invalid beams of the yielded scans by :class:`BeamStatus` name.
+    range_min_sources : dict of str to int
+        Yielded scans by where their ``range_min`` came from: ``"user"``
+        (the ``range_min=`` option), ``"declared"`` (a ``# probseg:``
+        comment of :func:`write_carmen`) or ``"default"`` (0.0: no CARMEN
+        laser message has a minimum range field).
+    range_max_sources : dict of str to int
+        Yielded scans by where their ``range_max`` came from: ``"user"``,
+        ``"declared"``, ``"maximum_range"`` (the RAWLASER / ROBOTLASER1
+        field), ``"sentinel"`` or ``"none"`` (infinity).
     notices : tuple of str
         Other things worth knowing, e.g. a non-standard FLASER beam count.
     """
@@ -189,6 +211,8 @@ class CarmenSummary:
     sentinel_source: str
     sentinel_estimate: SentinelEstimate | None
     invalid_beams: dict[str, int]
+    range_min_sources: dict[str, int]
+    range_max_sources: dict[str, int]
     notices: tuple[str, ...]
 
 
@@ -207,6 +231,8 @@ class _Tally:
     unknown_first_line: dict = field(default_factory=dict)
     problems: list = field(default_factory=list)
     invalid: np.ndarray = field(default_factory=lambda: np.zeros(len(BeamStatus), dtype=np.int64))
+    range_min_sources: Counter = field(default_factory=Counter)
+    range_max_sources: Counter = field(default_factory=Counter)
     notices: dict = field(default_factory=dict)  # ordered set
 
 
@@ -366,6 +392,82 @@ def _parse_laser(tokens: list[str]) -> _Record:
     return _parse_rawlaser(tokens, robot=(kind == "ROBOTLASER1"))
 
 
+@dataclass(frozen=True)
+class _Declared:
+    """The scan attributes a ``# probseg:`` comment declares for the lines below it."""
+
+    range_min: float
+    range_max: float
+
+
+def _is_declaration(tokens: list[str]) -> bool:
+    return len(tokens) >= 2 and tokens[0] == _COMMENT and tokens[1] == _DECLARATION_TAG
+
+
+def _parse_declaration(tokens: list[str]) -> _Declared:
+    """Parse ``# probseg: range_min <m> range_max <m>`` (keys in any order).
+
+    Raises
+    ------
+    _LineError
+        On a missing, unknown or repeated key, a value that is not a number,
+        or an unusable interval.
+    """
+    pairs = tokens[2:]
+    if len(pairs) % 2:
+        raise _LineError(f"probseg declaration: expected 'key value' pairs, got {' '.join(pairs)!r}")
+    values: dict[str, float] = {}
+    for k in range(0, len(pairs), 2):
+        key, text = pairs[k], pairs[k + 1]
+        if key not in _DECLARED_KEYS:
+            raise _LineError(
+                f"probseg declaration: unknown key {key!r} (field {k + 3}); known: {', '.join(_DECLARED_KEYS)}"
+            )
+        if key in values:
+            raise _LineError(f"probseg declaration: {key} given twice")
+        values[key] = float(_floats([text], k + 3, f"probseg declaration {key}")[0])
+    missing = [key for key in _DECLARED_KEYS if key not in values]
+    if missing:
+        raise _LineError(f"probseg declaration: missing {', '.join(missing)}")
+    low, high = values["range_min"], values["range_max"]
+    if not (math.isfinite(low) and low >= 0 and high > low):
+        raise _LineError(f"probseg declaration: need 0 <= range_min < range_max, got {low!r} and {high!r}")
+    return _Declared(range_min=low, range_max=high)
+
+
+def _range_interval(
+    max_range: float | None,
+    declared: _Declared | None,
+    user_min: float | None,
+    user_max: float | None,
+    sentinel: float | None,
+) -> tuple[float, str, float, str]:
+    """A scan's ``(range_min, source, range_max, source)``, first choice first.
+
+    No CARMEN laser message has a minimum range, so ``range_min`` is the
+    reader's option, else a probseg declaration, else 0.0. ``range_max`` is
+    the option, else the declaration, else the message's ``maximum_range``,
+    else the sentinel, else infinity.
+    """
+    if user_min is not None:
+        low, low_source = user_min, "user"
+    elif declared is not None:
+        low, low_source = declared.range_min, "declared"
+    else:
+        low, low_source = 0.0, "default"
+    if user_max is not None:
+        high, high_source = user_max, "user"
+    elif declared is not None:
+        high, high_source = declared.range_max, "declared"
+    elif max_range is not None:
+        high, high_source = max_range, "maximum_range"
+    elif sentinel is not None:
+        high, high_source = sentinel, "sentinel"
+    else:
+        high, high_source = math.inf, "none"
+    return low, low_source, high, high_source
+
+
 def _ranges_only(tokens: list[str]) -> np.ndarray:
     """The readings of a laser line, for the sentinel pass (no scan built)."""
     return _parse_laser(tokens).ranges
@@ -390,9 +492,9 @@ class CarmenReader:
         strict: bool = True,
         sentinel: float | str | None = "auto",
         sensor: SensorModel | None = None,
-        range_min: float = 0.0,
+        range_min: float | None = None,
         range_max: float | None = None,
-        sentinel_tolerance: float = 0.02,
+        sentinel_tolerance: float = _TOLERANCE,
         message_types: Collection[str] | None = None,
     ):
         self.path = Path(path)
@@ -408,10 +510,10 @@ class CarmenReader:
                 raise ConfigError(f"sentinel must be 'auto', None or a number, got {sentinel!r}") from None
             if not (math.isfinite(sentinel) and sentinel > 0):
                 raise ConfigError(f"sentinel must be finite and > 0, got {sentinel!r}")
-        if not (math.isfinite(range_min) and range_min >= 0):
-            raise ConfigError(f"range_min must be finite and >= 0, got {range_min!r}")
-        if range_max is not None and not (range_max > range_min):
-            raise ConfigError(f"range_max ({range_max!r}) must exceed range_min ({range_min!r})")
+        if range_min is not None and not (math.isfinite(range_min) and range_min >= 0):
+            raise ConfigError(f"range_min must be None or finite and >= 0, got {range_min!r}")
+        if range_max is not None and not (range_max > (0.0 if range_min is None else range_min)):
+            raise ConfigError(f"range_max ({range_max!r}) must exceed range_min ({range_min!r}) and 0")
         if not (math.isfinite(sentinel_tolerance) and sentinel_tolerance >= 0):
             raise ConfigError(f"sentinel_tolerance must be finite and >= 0, got {sentinel_tolerance!r}")
         if message_types is None:
@@ -423,7 +525,7 @@ class CarmenReader:
                 raise ConfigError(f"message_types must be a non-empty subset of {LASER_TYPES}, got {sorted(selected)}")
         self.strict = bool(strict)
         self.sensor = sensor
-        self.range_min = float(range_min)
+        self.range_min = None if range_min is None else float(range_min)
         self.range_max = None if range_max is None else float(range_max)
         self.sentinel_tolerance = float(sentinel_tolerance)
         self.message_types = selected
@@ -517,6 +619,7 @@ class CarmenReader:
         tally = self._tally = _Tally()
         path = str(self.path)
         warned_types: set[str] = set()
+        declared: _Declared | None = None
         for line_no, tokens in self._lines():
             tally.lines += 1
             kind = tokens[0] if tokens else _BLANK
@@ -526,7 +629,7 @@ class CarmenReader:
             if kind in self.message_types:
                 try:
                     record = _parse_laser(tokens)
-                    scan = self._make_scan(record, sentinel)
+                    scan, low_source, high_source = self._make_scan(record, sentinel, declared)
                 except (_LineError, ProbsegError) as exc:
                     self._bad_line(path, line_no, kind, str(exc), tally)
                     continue
@@ -539,8 +642,21 @@ class CarmenReader:
                 tally.beams += scan.n_beams
                 tally.scans_by_type[kind] += 1
                 tally.invalid += np.bincount(scan.status.astype(np.intp), minlength=len(BeamStatus))
+                tally.range_min_sources[low_source] += 1
+                tally.range_max_sources[high_source] += 1
+                if low_source == "default":
+                    tally.notices[_NO_RANGE_MIN] = None
                 yield scan
                 continue
+            if _is_declaration(tokens):
+                try:
+                    declared = _parse_declaration(tokens)
+                except _LineError as exc:
+                    # Scans below then get the defaults, which the summary's
+                    # range_min_sources shows.
+                    declared = None
+                    self._bad_line(path, line_no, kind, str(exc), tally)
+                    continue
             tally.skipped_by_type[kind] += 1
             if kind in IGNORED_TYPES or kind in (_COMMENT, _BLANK) or kind in LASER_TYPES:
                 continue
@@ -571,16 +687,14 @@ class CarmenReader:
                 stacklevel=3,
             )
 
-    def _make_scan(self, record: _Record, sentinel: float | None) -> Scan:
+    def _make_scan(
+        self, record: _Record, sentinel: float | None, declared: _Declared | None
+    ) -> tuple[Scan, str, str]:
+        """The scan of one laser line, and where its range_min and range_max came from."""
         sentinels = [] if sentinel is None else [sentinel]
-        if self.range_max is not None:
-            range_max = self.range_max
-        elif record.max_range is not None:
-            range_max = record.max_range
-        elif sentinel is not None:
-            range_max = sentinel
-        else:
-            range_max = math.inf
+        range_min, low_source, range_max, high_source = _range_interval(
+            record.max_range, declared, self.range_min, self.range_max, sentinel
+        )
         if record.max_range is not None:
             # CARMEN marks "no return" with a reading at maximum_range.
             sentinels.append(record.max_range)
@@ -588,7 +702,7 @@ class CarmenReader:
             record.ranges,
             record.angle_min,
             record.angle_increment,
-            self.range_min,
+            range_min,
             range_max,
             sensor=self.sensor,
             timestamp=record.timestamp,
@@ -596,7 +710,7 @@ class CarmenReader:
             odom_pose=record.odom_pose,
         )
         status = classify_ranges(scan.ranges, scan.range_min, scan.range_max, tuple(sentinels), self.sentinel_tolerance)
-        return scan.replace(status=status)
+        return scan.replace(status=status), low_source, high_source
 
     # -- summary -----------------------------------------------------------
     @property
@@ -622,6 +736,8 @@ class CarmenReader:
             sentinel_source=self.sentinel_source,
             sentinel_estimate=estimate,
             invalid_beams={s.name.lower(): int(t.invalid[s]) for s in BeamStatus if s != BeamStatus.VALID and t.invalid[s]},
+            range_min_sources=dict(t.range_min_sources),
+            range_max_sources=dict(t.range_max_sources),
             notices=tuple(t.notices),
         )
 
@@ -632,9 +748,9 @@ def read_carmen(
     strict: bool = True,
     sentinel: float | str | None = "auto",
     sensor: SensorModel | None = None,
-    range_min: float = 0.0,
+    range_min: float | None = None,
     range_max: float | None = None,
-    sentinel_tolerance: float = 0.02,
+    sentinel_tolerance: float = _TOLERANCE,
     message_types: Collection[str] | None = None,
 ) -> CarmenReader:
     """Read the laser scans of a CARMEN log, lazily.
@@ -654,11 +770,16 @@ def read_carmen(
         ``maximum_range`` readings are still invalid).
     sensor : SensorModel, optional
         Noise model given to every scan.
-    range_min : float
-        Readings below are invalid (``BeamStatus.BELOW_MIN``), m.
+    range_min : float, optional
+        Readings below are invalid (``BeamStatus.BELOW_MIN``), m. No CARMEN
+        laser message carries a minimum range, so the default is the value a
+        ``# probseg:`` declaration of :func:`write_carmen` gives for the lines
+        below it, else 0.0 (``summary.range_min_sources`` and
+        ``summary.notices`` say which).
     range_max : float, optional
-        Readings above are invalid. Default: the message's ``maximum_range``
-        field (RAWLASER, ROBOTLASER1), else the sentinel, else infinity.
+        Readings above are invalid. Default: a ``# probseg:`` declaration,
+        else the message's ``maximum_range`` field (RAWLASER, ROBOTLASER1),
+        else the sentinel, else infinity.
     sentinel_tolerance : float
         A reading within this distance of the sentinel or of
         ``maximum_range`` is a sentinel, m.
@@ -789,6 +910,13 @@ def write_carmen(
     of its line; a scan without one gets no trailing fields, and is read back
     with ``timestamp=None``. Invalid beams read back as
     ``BeamStatus.SENTINEL``: the reason code is not stored in the format.
+
+    No CARMEN laser message has a field for a scan's ``range_min``, and the
+    ``maximum_range`` of ROBOTLASER1 holds the sentinel (CARMEN's "no
+    return" code), so each scan's interval is declared, exactly, in a
+    ``# probseg: range_min <m> range_max <m>`` comment before the first scan
+    and wherever it changes. :func:`read_carmen` applies it to the lines
+    below; other CARMEN tools skip it as a comment.
     """
     if message not in ("auto", "FLASER", "ROBOTLASER1"):
         raise ConfigError(f"message must be 'auto', 'FLASER' or 'ROBOTLASER1', got {message!r}")
@@ -804,12 +932,24 @@ def write_carmen(
         if fallback.shape != (3,) or not np.all(np.isfinite(fallback)):
             raise ConfigError(f"default_pose must be three finite numbers, got {default_pose!r}")
     count = 0
+    declared: _Declared | None = None
     with open_text_write(path) as out:
         out.write("# " + " ".join(_WRITER_HEADER) + f" {sentinel!r}\n")
         for index, scan in enumerate(scans):
+            attributes = _Declared(range_min=scan.range_min, range_max=scan.range_max)
+            if attributes != declared:
+                # Only when they change: a log from one sensor gets one line.
+                out.write(_declaration_line(attributes))
+                declared = attributes
             out.write(_carmen_line(scan, index, message, sentinel, precision, fallback, hostname))
             count += 1
     return count
+
+
+def _declaration_line(attributes: _Declared) -> str:
+    """The ``# probseg:`` comment that carries what CARMEN messages cannot, exactly."""
+    pairs = " ".join(f"{key} {float(getattr(attributes, key))!r}" for key in _DECLARED_KEYS)
+    return f"# {_DECLARATION_TAG} {pairs}\n"
 
 
 def _carmen_line(
@@ -817,7 +957,7 @@ def _carmen_line(
 ) -> str:
     valid = scan.valid
     ranges = np.where(valid, scan.ranges, sentinel)
-    too_far = np.flatnonzero(valid & (scan.ranges >= sentinel - 0.02))
+    too_far = np.flatnonzero(valid & (scan.ranges >= sentinel - _TOLERANCE))
     if too_far.size:
         j = int(too_far[0])
         raise InvalidInputError(
