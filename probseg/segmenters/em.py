@@ -154,32 +154,24 @@ def _as_model(lines: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack((np.cos(rt[:, 1]), np.sin(rt[:, 1]))), rt[:, 0].copy()
 
 
-def _covariance_parts(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(S_00, 2 S_01, S_11)`` of (N, 2, 2) covariances as contiguous columns (N, 1)."""
-    return (np.ascontiguousarray(cov[:, 0, 0])[:, None], (2.0 * cov[:, 0, 1])[:, None],
-            np.ascontiguousarray(cov[:, 1, 1])[:, None])
+def _covariance_parts(cov: np.ndarray) -> np.ndarray:
+    """``(S_00, 2 S_01, S_11)`` of (N, 2, 2) covariances, (N, 3)."""
+    return np.column_stack((cov[:, 0, 0], 2.0 * cov[:, 0, 1], cov[:, 1, 1]))
 
 
-def _variances(alpha: np.ndarray, cov: np.ndarray | tuple | None, sigma: float, model_sigma: float,
+def _variances(alpha: np.ndarray, cov: np.ndarray | None, sigma: float, model_sigma: float,
                floor: float = 0.0) -> np.ndarray | float:
     """``s_ij^2``: sigma^2, or ``max(alpha_j^T Cov_i alpha_j + model_sigma^2, floor^2)`` (N, J).
 
-    ``cov`` is (N, 2, 2), or its :func:`_covariance_parts` when the caller
-    evaluates many models against the same points.
+    ``cov`` is (N, 2, 2), or its :func:`_covariance_parts` (N, 3) when the
+    caller evaluates many models against the same points.
     """
     if cov is None:
         return sigma * sigma
-    cxx, cxy2, cyy = _covariance_parts(cov) if isinstance(cov, np.ndarray) else cov
-    c, s = alpha[:, 0][None, :], alpha[:, 1][None, :]
-    # S_00 c c + 2 S_01 c s + S_11 s s + model_sigma^2, term by term in place.
-    s2 = cxx * c
-    s2 *= c
-    t = cxy2 * c
-    t *= s
-    s2 += t
-    np.multiply(cyy, s, out=t)
-    t *= s
-    s2 += t
+    parts = _covariance_parts(cov) if cov.ndim == 3 else cov
+    c, s = alpha[:, 0], alpha[:, 1]
+    # S_00 c^2 + 2 S_01 c s + S_11 s^2 for all points and lines in one product.
+    s2 = parts @ np.stack((c * c, c * s, s * s))
     s2 += model_sigma * model_sigma
     return np.maximum(s2, floor * floor, out=s2) if floor > 0 else s2
 
