@@ -555,3 +555,74 @@ def test_bad_declaration_lenient_falls_back_to_the_defaults(tmp_path):
     assert (first.range_min, first.range_max) == (0.5, 20.0)
     assert (second.range_min, second.range_max) == (0.0, math.inf)
     assert reader.summary.range_min_sources == {"declared": 1, "default": 1}
+
+
+# ---------------------------------------------------------------------------
+# rounding to `precision` never changes a beam's validity
+
+
+def _flaser_scan(ranges, range_min=0.0, range_max=math.inf):
+    ranges = np.asarray(ranges, dtype=np.float64)
+    angle_min, step, _ = flaser_geometry(ranges.size)
+    return Scan.from_laserscan(ranges, angle_min, step, range_min, range_max, timestamp=1.0,
+                               pose=[0, 0, 0], odom_pose=[0, 0, 0])
+
+
+# (first beams, range_min, range_max, sentinel, precision); the first beam is the one at stake
+ROUNDING_CASES = {
+    "valid rounds to 0": ([0.0004], 0.0, math.inf, 81.91, 3),
+    "valid at range_min rounds below it": ([0.0225, 0.02251], 0.0225, 30.0, 81.91, 3),
+    "valid rounds above range_max": ([5.0006, 5.0004], 0.0, 5.0008, 81.91, 3),
+    "valid rounds into the sentinel's tolerance": ([81.8896], 0.0, math.inf, 81.91, 3),
+    "valid rounds above range_max (1 decimal)": ([7.96], 0.0, 7.97, 81.91, 1),
+    "invalid sentinel rounds out of its tolerance (1 decimal)": ([np.nan], 0.0, math.inf, 81.94, 1),
+    "invalid sentinel rounds out of its tolerance (0 decimals)": ([np.inf], 0.0, math.inf, 81.4, 0),
+}
+
+
+@pytest.mark.parametrize("message", ["FLASER", "ROBOTLASER1"])
+@pytest.mark.parametrize("case", list(ROUNDING_CASES))
+def test_rounding_never_changes_validity(tmp_path, case, message):
+    first, range_min, range_max, sentinel, precision = ROUNDING_CASES[case]
+    scan = _flaser_scan(list(first) + [2.0] * (181 - len(first)), range_min, range_max)
+    path = tmp_path / "edge.log"
+    write_carmen(path, [scan], message=message, sentinel=sentinel, precision=precision)
+    (back,) = list(read_carmen(path))
+    np.testing.assert_array_equal(back.valid, scan.valid)
+    if scan.valid[0]:
+        assert back.ranges[0] == scan.ranges[0]  # the boundary beam is written exactly
+    else:
+        assert back.status[0] == BeamStatus.SENTINEL
+    # the other beams keep the requested precision
+    fields = path.read_text().splitlines()[-1].split()
+    assert f"{2.0:.{precision}f}" in fields
+
+
+@pytest.mark.parametrize("precision", [0, 1, 2, 3])
+def test_rounding_keeps_validity_near_every_boundary(tmp_path, rng, precision):
+    """Ranges crowd range_min, range_max, 0 and the sentinel, none of them on the decimal grid."""
+    scans = []
+    for _ in range(20):
+        range_min = float(rng.uniform(0.0, 0.05))
+        range_max = float(rng.uniform(5.0, 9.0))
+        sentinel = float(rng.uniform(range_max + 0.03, range_max + 1.0))
+        near = np.concatenate([range_min + rng.normal(0, 0.6 * 10.0**-precision, 60),
+                               range_max + rng.normal(0, 0.6 * 10.0**-precision, 60),
+                               rng.uniform(0, 10.0**-precision, 30),
+                               rng.uniform(0.5, range_max, 31)])
+        near[rng.choice(near.size, 10, replace=False)] = np.nan
+        scan = _flaser_scan(near, range_min, range_max)
+        scans.append((scan, sentinel))
+    for k, (scan, sentinel) in enumerate(scans):
+        path = tmp_path / f"s{k}.log"
+        write_carmen(path, [scan], sentinel=sentinel, precision=precision)
+        (back,) = list(read_carmen(path))
+        np.testing.assert_array_equal(back.valid, scan.valid, err_msg=f"scan {k}")
+        assert np.all(np.abs(back.ranges[back.valid] - scan.ranges[scan.valid]) <= 0.5 * 10.0**-precision + 1e-12)
+
+
+def test_writer_refuses_a_valid_beam_that_cannot_read_back_valid(tmp_path):
+    scan = _flaser_scan([0.3] + [2.0] * 180)
+    inconsistent = scan.replace(range_min=0.5)  # replace() does not reclassify
+    with pytest.raises(InvalidInputError, match=r"scan 0, beam 0: valid range 0.3 would read back as BELOW_MIN"):
+        write_carmen(tmp_path / "x.log", [inconsistent])

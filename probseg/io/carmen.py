@@ -885,7 +885,10 @@ def write_carmen(
         ranges must lie below it.
     precision : int or None
         Decimal places of the ranges (3: mm). None writes the shortest
-        exact representation. Poses, angles and timestamps are always
+        exact representation. A valid range whose rounded value would read
+        back invalid (0, below ``range_min``, above ``range_max``, at the
+        sentinel) is written exactly, and so is the sentinel, so that no
+        beam changes validity. Poses, angles and timestamps are always
         written exactly.
     default_pose : (x, y, theta), optional
         Written for a scan whose pose or odometry pose is None. Without it
@@ -901,8 +904,9 @@ def write_carmen(
     Raises
     ------
     InvalidInputError
-        On a scan that cannot be written faithfully; the message names the
-        scan by its position in ``scans``.
+        On a scan that cannot be written faithfully, e.g. a valid beam that
+        would read back invalid even written exactly; the message names the
+        scan by its position in ``scans``, and the beam.
 
     Notes
     -----
@@ -952,18 +956,61 @@ def _declaration_line(attributes: _Declared) -> str:
     return f"# {_DECLARATION_TAG} {pairs}\n"
 
 
-def _carmen_line(
-    scan: Scan, index: int, message: str, sentinel: float, precision: int | None, fallback, hostname: str
-) -> str:
+def _read_back_status(values: np.ndarray, scan: Scan, sentinel: float) -> np.ndarray:
+    """The status :func:`read_carmen` (default options) gives ``values`` written for ``scan``.
+
+    The reader takes the interval from the declaration and the sentinel from
+    the header (for ROBOTLASER1 it is also ``maximum_range``), with the
+    default tolerance.
+    """
+    return classify_ranges(values, scan.range_min, scan.range_max, (sentinel,), _TOLERANCE)
+
+
+def _range_tokens(scan: Scan, index: int, sentinel: float, precision: int | None) -> list[str]:
+    """The range fields of one scan, each reading back with the beam's validity.
+
+    Invalid beams are the sentinel, written exactly: rounded to ``precision``
+    it could land outside the reader's tolerance and inside the interval. A
+    valid beam is rounded to ``precision`` unless the rounded value would
+    read back invalid (at 0, below ``range_min``, above ``range_max`` or at
+    the sentinel); such a beam is written exactly instead.
+
+    Raises
+    ------
+    InvalidInputError
+        For a valid beam that would read back invalid even written exactly,
+        e.g. one within the reader's tolerance of the sentinel.
+    """
     valid = scan.valid
-    ranges = np.where(valid, scan.ranges, sentinel)
     too_far = np.flatnonzero(valid & (scan.ranges >= sentinel - _TOLERANCE))
     if too_far.size:
         j = int(too_far[0])
         raise InvalidInputError(
-            f"scan {index}, beam {j}: valid range {scan.ranges[j]!r} is not below the sentinel {sentinel!r} "
-            f"(minus the reader's 0.02 m tolerance); pass a larger sentinel"
+            f"scan {index}, beam {j}: valid range {float(scan.ranges[j])!r} is not below the sentinel {sentinel!r} "
+            f"(minus the reader's {_TOLERANCE} m tolerance); pass a larger sentinel"
         )
+    exact_status = _read_back_status(scan.ranges, scan, sentinel)
+    lost = np.flatnonzero(valid & (exact_status != BeamStatus.VALID))
+    if lost.size:
+        j = int(lost[0])
+        raise InvalidInputError(
+            f"scan {index}, beam {j}: valid range {float(scan.ranges[j])!r} would read back as "
+            f"{BeamStatus(int(exact_status[j])).name} (interval [{scan.range_min!r}, {scan.range_max!r}], "
+            f"sentinel {sentinel!r} +- {_TOLERANCE} m)"
+        )
+    exact = [repr(v) for v in np.where(valid, scan.ranges, sentinel).tolist()]
+    if precision is None:
+        return exact
+    tokens = [f"{v:.{precision}f}" for v in scan.ranges.tolist()]
+    rounded = np.array([float(t) if ok else math.nan for t, ok in zip(tokens, valid.tolist())])
+    keep = valid & (_read_back_status(rounded, scan, sentinel) == BeamStatus.VALID)
+    return [t if k else e for t, e, k in zip(tokens, exact, keep.tolist())]
+
+
+def _carmen_line(
+    scan: Scan, index: int, message: str, sentinel: float, precision: int | None, fallback, hostname: str
+) -> str:
+    range_text = " ".join(_range_tokens(scan, index, sentinel, precision))
     poses = []
     for name in ("pose", "odom_pose"):
         p = getattr(scan, name)
@@ -972,10 +1019,6 @@ def _carmen_line(
                 raise InvalidInputError(f"scan {index} has no {name}; CARMEN needs one (pass default_pose=)")
             p = fallback
         poses.append(p)
-    if precision is None:
-        range_text = _fmt(ranges)
-    else:
-        range_text = " ".join(f"{v:.{precision}f}" for v in ranges.tolist())
     pose_text = _fmt(np.concatenate(poses))
     trailer = "" if scan.timestamp is None else f" {scan.timestamp!r} {hostname} {scan.timestamp!r}"
     kind = message
