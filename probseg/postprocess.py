@@ -687,7 +687,7 @@ def _end_tests(sums: np.ndarray, ends: np.ndarray, ends_cov: np.ndarray, gate: M
 
 
 def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
-              criteria: SegmentCriteria = SegmentCriteria()) -> StageResult:
+              criteria: SegmentCriteria = SegmentCriteria(), *, keep: int | None = None) -> StageResult:
     """Drop a group's end members that do not lie on the line of the others.
 
     Every segmenter collects points by a band or a chord test, and a band
@@ -699,7 +699,19 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     level of two tests). The worse of two failing ends leaves the group (the
     other was tested against a line the first tilted), and both ends are
     tested again, up to ``criteria.max_end_trim`` members per end. A group
-    keeps at least ``max(min_points, 4)`` members.
+    keeps at least ``keep`` members.
+
+    Parameters
+    ----------
+    points : ScanPoints
+    groups : sequence of PointGroup or index arrays
+    criteria : SegmentCriteria
+    keep : int, optional
+        The fewest members a group keeps, at least 4 (three others define a
+        line with a residual); default ``max(min_points, 4)``. The chain
+        passes 4 where :func:`drop_small` follows: a 5-point group whose end
+        is off the line of the other four is a 4-point group, below
+        ``min_points``.
 
     Returns
     -------
@@ -716,7 +728,9 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     from .gating import sidak_alpha
 
     limit = float(chi2_thresholds(sidak_alpha(gate.alpha, 2), [1])[0])
-    floor = max(criteria.min_points, 4)
+    if keep is not None and (int(keep) != keep or keep < 4):
+        raise ConfigError(f"trim_ends: keep must be an integer >= 4, got {keep!r}")
+    floor = max(criteria.min_points, 4) if keep is None else int(keep)
     trimmed: list[int] = []
     active = [k for k, a in enumerate(arrays) if a.size > floor]
     if active:
@@ -771,7 +785,7 @@ def _trim_lines(points: ScanPoints, groups: Sequence[np.ndarray], criteria: Segm
     consistency gate every trim is kept.
     """
     arrays = [_indices_of(g) for g in groups]
-    tested = trim_ends(points, arrays, criteria)
+    tested = trim_ends(points, arrays, criteria, keep=4)  # drop_small follows
     gate = criteria.consistency_gate
     changed = [k for k, (a, b) in enumerate(zip(arrays, tested.items)) if a.size != b.size]
     if gate is None or not changed:

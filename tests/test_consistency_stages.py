@@ -255,6 +255,42 @@ def test_clean_wall_ends_are_rarely_trimmed(rng):
     assert trims <= 4
 
 
+def test_a_five_point_group_with_an_end_off_its_line_is_dropped(rng):
+    from probseg.postprocess import trim_ends
+
+    pts, ids = noisy_points(CORNER, rng)
+    w0, w1 = pts.indices[ids == 0], pts.indices[ids == 1]
+    # Four beams of one wall and the first of the next: a group of min_points
+    # that is really four points. The chain trims the foreign beam and drops
+    # the rest; the public stage keeps min_points by default.
+    caught = np.concatenate((w0[-4:], w1[:1]))
+    out = postprocess(pts, [group(caught)])
+    assert out.segments == ()
+    np.testing.assert_array_equal(out.diagnostics["removed_points"]["trim_ends"], w1[:1])
+    np.testing.assert_array_equal(out.diagnostics["removed_points"]["drop_small"], w0[-4:])
+    assert trim_ends(pts, [group(caught)]).diagnostics["n_trimmed"] == 0
+    assert trim_ends(pts, [group(caught)], keep=4).diagnostics["n_trimmed"] == 1
+    with pytest.raises(ConfigError, match="keep"):
+        trim_ends(pts, [group(caught)], keep=3)
+
+
+def test_clean_five_point_groups_are_rarely_dropped(rng):
+    # Short walls of exactly min_points: the end test at 0.001 (Šidák over
+    # two ends) may cost one of them now and then, not more.
+    dropped = tried = 0
+    while tried < 300:
+        pts, ids = random_wall(rng, rng.uniform(0.05, 1.0))
+        members = pts.indices[ids == 0]
+        if members.size < 5:
+            continue
+        start = int(rng.integers(0, members.size - 4))
+        tried += 1
+        out = postprocess(pts, [group(members[start:start + 5])])
+        # (check_length may still drop one shorter than 0.1 m: not the end test's doing.)
+        dropped += out.diagnostics["removed_points"]["trim_ends"].size > 0
+    assert dropped <= 4, dropped
+
+
 @pytest.mark.parametrize("kwargs", [{"end_gate": EuclideanGate(0.01)}, {"max_end_trim": -1}, {"max_end_trim": 1.5}])
 def test_end_criteria_validation(kwargs):
     with pytest.raises(ConfigError, match="SegmentCriteria"):
