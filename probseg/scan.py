@@ -260,6 +260,13 @@ class Scan:
         Laser pose (x, y, theta) in the world frame, as the log gives it.
     odom_pose : ndarray, shape (3,), or None
         Robot odometry pose (x, y, theta).
+    beams_reversed : bool
+        True when the beams are the source's in reverse order: a source that
+        sweeps clockwise (a ROS ``LaserScan`` with a negative
+        ``angle_increment``) is put in counter-clockwise order when read, so
+        beam ``i`` here is beam ``n_beams - 1 - i`` of the source message.
+        Readers set it and probseg's writers keep it, so that beam indices
+        can be mapped back to the recording.
     """
 
     ranges: np.ndarray
@@ -272,6 +279,7 @@ class Scan:
     timestamp: float | None = None
     pose: np.ndarray | None = None
     odom_pose: np.ndarray | None = None
+    beams_reversed: bool = False
 
     # -- construction -----------------------------------------------------
     @classmethod

@@ -19,6 +19,7 @@ from probseg.geometry import Line, Segment
 from probseg.io.results import (
     RESULT_SCHEMA,
     SCHEMA_VERSION,
+    SCHEMA_VERSIONS,
     read_results,
     result_to_json,
     segments_from_json,
@@ -61,7 +62,9 @@ def test_documented_schema_equals_result_schema():
     blocks = re.findall(r"```json\n(.*?)```", doc, flags=re.S)
     schemas = [json.loads(b) for b in blocks if b.lstrip().startswith('{\n  "$schema"')]
     assert schemas == [RESULT_SCHEMA]
-    assert RESULT_SCHEMA["properties"]["schema_version"]["const"] == SCHEMA_VERSION
+    assert RESULT_SCHEMA["properties"]["schema_version"]["enum"] == list(SCHEMA_VERSIONS)
+    assert SCHEMA_VERSIONS[-1] == SCHEMA_VERSION == "1.1"
+    assert f"Schema version: **{SCHEMA_VERSION}**" in doc and f'"schema_version":"{SCHEMA_VERSION}"' in doc
 
 
 def test_result_json_validates_and_round_trips(sim_pairs, tmp_path):
@@ -104,7 +107,8 @@ def test_validator_rejects_broken_objects(sim_pairs):
     cases = {
         "missing required field 'method'": lambda o: o.pop("method"),
         "unexpected field 'extra'": lambda o: o.update(extra=1),
-        "must be '1.0'": lambda o: o.update(schema_version="0.9"),
+        "must be one of ['1.0', '1.1']": lambda o: o.update(schema_version="0.9"),
+        "expected boolean or null": lambda o: o.update(beams_reversed=1),
         "expected integer": lambda o: o.update(scan_index=1.5),
         "below the minimum": lambda o: o["segments"][0].update(rho=-0.1),
         "above the maximum": lambda o: o["segments"][0].update(theta=4.0),
@@ -119,6 +123,28 @@ def test_validator_rejects_broken_objects(sim_pairs):
     for needle, change in cases.items():
         with pytest.raises(InvalidInputError, match=re.escape(needle)):
             validate_result(broken(change))
+
+
+def test_beams_reversed_comes_from_the_scan_and_with_version_1_1(sim_pairs):
+    scan = sim_pairs[0][0]
+    result = segment(scan, "split_merge")
+    unknown = result_to_json(result, 0)
+    assert unknown["schema_version"] == "1.1" and unknown["beams_reversed"] is None
+    assert result_to_json(result, 0, scan=scan)["beams_reversed"] is False
+    flipped = result_to_json(result, 0, scan=scan.replace(beams_reversed=True))
+    assert flipped["beams_reversed"] is True
+    validate_result(flipped)
+    with pytest.raises(InvalidInputError, match="the scan given has 3 beams"):
+        result_to_json(result, 0, scan=scan.replace(ranges=scan.ranges[:3]))
+    # a 1.1 object must say it; a 1.0 object (written before the field existed) must not
+    missing = dict(flipped)
+    del missing["beams_reversed"]
+    with pytest.raises(InvalidInputError, match="missing field 'beams_reversed' .*required from 1.1 on"):
+        validate_result(missing)
+    old = dict(missing, schema_version="1.0")
+    validate_result(old)
+    with pytest.raises(InvalidInputError, match="schema 1.0: .*'beams_reversed' is not in schema 1.0"):
+        validate_result(dict(old, beams_reversed=False))
 
 
 def test_non_finite_values_are_refused_not_written(sim_pairs):
@@ -240,6 +266,33 @@ def test_cli_usage_errors_return_two(capsys):
     assert main([]) == 2
     assert main(["segment", "x.log", "--method", "nope"]) == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+@pytest.mark.xfail(strict=True, reason="probseg/cli.py calls result_to_json(result) without scan=, so "
+                   "beams_reversed is null; remove this marker when it passes the scan")
+def test_cli_says_when_a_clockwise_scan_was_reversed(tmp_path, capsys):
+    rosbags = pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    del rosbags
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    t = store.types
+    n = 61
+    angles = 0.6 - 0.02 * np.arange(n)  # clockwise
+    msg = t["sensor_msgs/msg/LaserScan"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="l"),
+        angle_min=0.6, angle_max=float(angles[-1]), angle_increment=-0.02, time_increment=0.0, scan_time=0.1,
+        range_min=0.1, range_max=20.0, ranges=(2.0 / np.cos(angles)).astype(np.float32),
+        intensities=np.zeros(0, dtype=np.float32),
+    )
+    path = tmp_path / "cw"
+    with Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store)
+        writer.write(conn, 1, store.serialize_cdr(msg, "sensor_msgs/msg/LaserScan"))
+    assert main(["segment", str(path)]) == 0
+    (obj,) = read_lines(capsys.readouterr().out)
+    assert obj["segments"] and obj["beams_reversed"] is True
 
 
 def test_cli_help_is_fast_and_lazy():

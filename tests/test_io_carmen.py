@@ -289,10 +289,11 @@ def _bad_cases():
         "truncated rawlaser": ("RAWLASER1 0 -0.5 0.5 0.1 8.0 0.01 0 6 1 2\n", "truncated RAWLASER1"),
         "non-finite pose": (_flaser([1.0] * 180, pose=("nan", 0, 0)), "pose must be finite"),
         "non-finite timestamp": (_flaser([1.0] * 180, tail=" nan host 1.0"), "timestamp .* must be finite"),
-        "declaration not a number": ("# probseg: range_min x range_max 30\n", r"field 4 \('x'\) is not a number"),
-        "declaration interval": ("# probseg: range_min 5 range_max 1\n", "need 0 <= range_min < range_max"),
-        "declaration key": ("# probseg: range_min 0 range_max 1 colour red\n", "unknown key 'colour'"),
-        "declaration missing key": ("# probseg: range_max 1\n", "missing range_min"),
+        "declaration not a number": ("# probseg: range_min x range_max 30 beams_reversed 0\n", r"field 4 \('x'\) is not a number"),
+        "declaration interval": ("# probseg: range_min 5 range_max 1 beams_reversed 0\n", "need 0 <= range_min < range_max"),
+        "declaration key": ("# probseg: range_min 0 range_max 1 beams_reversed 0 colour red\n", "unknown key 'colour'"),
+        "declaration missing key": ("# probseg: range_max 1 beams_reversed 0\n", "missing range_min"),
+        "declaration flag": ("# probseg: range_min 0 range_max 1 beams_reversed yes\n", "must be 0 or 1"),
     }
 
 
@@ -547,13 +548,13 @@ def test_reader_options_override_the_declaration(tmp_path, rng):
 
 def test_bad_declaration_lenient_falls_back_to_the_defaults(tmp_path):
     good = _flaser([1.0] * 180)
-    path = _write(tmp_path, "# probseg: range_min 0.5 range_max 20\n" + good
-                  + "# probseg: range_min 0.5 range_max nope\n" + good)
+    path = _write(tmp_path, "# probseg: range_min 0.5 range_max 20 beams_reversed 1\n" + good
+                  + "# probseg: range_min 0.5 range_max nope beams_reversed 1\n" + good)
     reader = read_carmen(path, strict=False, sentinel=None)
     with pytest.warns(ProbsegWarning, match="log.log:3: .*'nope'"):
         first, second = list(reader)
-    assert (first.range_min, first.range_max) == (0.5, 20.0)
-    assert (second.range_min, second.range_max) == (0.0, math.inf)
+    assert (first.range_min, first.range_max, first.beams_reversed) == (0.5, 20.0, True)
+    assert (second.range_min, second.range_max, second.beams_reversed) == (0.0, math.inf, False)
     assert reader.summary.range_min_sources == {"declared": 1, "default": 1}
 
 

@@ -12,7 +12,18 @@ from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from probseg.errors import InvalidInputError, ParseError, TopicError  # noqa: E402
-from probseg.io import detect_format, list_topics, read_rosbag, read_scans  # noqa: E402
+from probseg.io import (  # noqa: E402
+    detect_format,
+    list_topics,
+    read_carmen,
+    read_npz,
+    read_rosbag,
+    read_scans,
+    write_carmen,
+    write_npz,
+)
+from probseg.io.results import result_to_json, validate_result  # noqa: E402
+from probseg.pipeline import segment  # noqa: E402
 from probseg.scan import BeamStatus  # noqa: E402
 
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
@@ -96,7 +107,9 @@ def test_read_back_with_rep117(tmp_path, kind):
     ]
     assert s.ranges.dtype == np.float64 and s.ranges[4] == 2.5
     assert s.pose is None and s.odom_pose is None
+    assert not any(scan.beams_reversed for scan in scans)
     summary = reader.summary
+    assert summary.reversed_scans == 0
     assert summary.complete and summary.scans == 2 and summary.beams == 16
     assert summary.invalid_beams == {"nan": 1, "no_return": 1, "too_close": 1, "below_min": 1, "above_max": 1}
 
@@ -139,7 +152,62 @@ def test_negative_increment_reversed_to_counter_clockwise(tmp_path):
     (scan,) = list(reader)
     np.testing.assert_allclose(scan.angles, [0.0, 0.25, 0.5])
     assert scan.ranges.tolist() == [3.0, 2.0, 1.0]  # the beam at 0 rad read 3 m
+    assert scan.beams_reversed
     assert reader.summary.reversed_scans == 1
+
+
+def _clockwise_wall(n=61, step=0.02, distance=2.0):
+    """A clockwise LaserScan of a wall at x = distance, and the message's own beam angles."""
+    angle_min = step * (n - 1) / 2
+    angles = angle_min - step * np.arange(n)
+    ranges = distance / np.cos(angles)
+    ranges[[5, 40]] = np.nan  # invalid beams must map back too
+    return _laserscan(ROS2, ranges, angle_min=angle_min, increment=-step), angles
+
+
+def test_clockwise_indices_map_back_to_the_message(tmp_path):
+    msg, msg_angles = _clockwise_wall()
+    path = _write("mcap", tmp_path / "cw", {"/scan": [(LASER, msg), (LASER, _laserscan(ROS2, [2.0] * 9))]})
+    scan, plain = list(read_rosbag(path))
+    obj = result_to_json(segment(scan, "split_merge"), 0, scan=scan)
+    validate_result(obj)
+    assert obj["beams_reversed"] is True and obj["n_beams"] == len(msg.ranges) == 61
+    assert obj["segments"]
+    message = np.asarray(msg.ranges, dtype=np.float64)
+    for seg in obj["segments"]:
+        k = np.asarray(seg["indices"])
+        j = obj["n_beams"] - 1 - k  # the documented mapping back to the message
+        np.testing.assert_array_equal(message[j], scan.ranges[k])
+        np.testing.assert_allclose(msg_angles[j], scan.angles[k], atol=1e-6)
+    assert np.flatnonzero(np.isnan(message)).tolist() == [5, 40]
+    assert np.flatnonzero(~scan.valid).tolist() == [60 - 40, 60 - 5]
+    assert result_to_json(segment(plain, "split_merge"), 1, scan=plain)["beams_reversed"] is False
+
+
+def test_beams_reversed_survives_npz_and_carmen(tmp_path):
+    msg, _ = _clockwise_wall()
+    path = _write("sqlite3", tmp_path / "cw", {"/scan": [(LASER, msg), (LASER, _laserscan(ROS2, [2.0] * 9))]})
+    scans = [s.replace(pose=np.zeros(3), odom_pose=np.zeros(3)) for s in read_rosbag(path)]
+    assert [s.beams_reversed for s in scans] == [True, False]
+    write_npz(tmp_path / "scans.npz", scans)
+    assert [s.beams_reversed for s in read_npz(tmp_path / "scans.npz")] == [True, False]
+    # a version 1 archive predates the flag: it reads as not reversed; a version 2 one must have it
+    with np.load(tmp_path / "scans.npz") as data:
+        arrays = {k: data[k] for k in data.files if k != "beams_reversed"}
+    np.savez(tmp_path / "v1.npz", **dict(arrays, version=np.array(1)))
+    assert [s.beams_reversed for s in read_npz(tmp_path / "v1.npz")] == [False, False]
+    np.savez(tmp_path / "v2.npz", **arrays)
+    with pytest.raises(ParseError, match="version 2 archive without beams_reversed"):
+        read_npz(tmp_path / "v2.npz")
+    log = tmp_path / "scans.log"
+    write_carmen(log, scans, precision=None)
+    reader = read_carmen(log)
+    back = list(reader)
+    assert [s.beams_reversed for s in back] == [True, False]
+    assert reader.summary.reversed_scans == 1
+    for a, b in zip(scans, back):
+        np.testing.assert_array_equal(b.valid, a.valid)
+        assert (b.range_min, b.range_max) == (a.range_min, a.range_max)
 
 
 def test_bad_message_geometry_is_a_parse_error(tmp_path):

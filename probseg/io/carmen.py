@@ -56,7 +56,7 @@ _WRITER_HEADER = ["written", "by", "probseg:", "invalid", "readings", "are", "wr
 #: up to the next one.
 _DECLARATION_TAG = "probseg:"
 #: The keys of a declaration, all required.
-_DECLARED_KEYS: tuple[str, ...] = ("range_min", "range_max")
+_DECLARED_KEYS: tuple[str, ...] = ("range_min", "range_max", "beams_reversed")
 
 #: Laser messages that become scans.
 LASER_TYPES: tuple[str, ...] = ("FLASER", "RAWLASER1", "RAWLASER2", "RAWLASER3", "RAWLASER4", "ROBOTLASER1")
@@ -190,6 +190,9 @@ class CarmenSummary:
         Yielded scans by where their ``range_max`` came from: ``"user"``,
         ``"declared"``, ``"maximum_range"`` (the RAWLASER / ROBOTLASER1
         field), ``"sentinel"`` or ``"none"`` (infinity).
+    reversed_scans : int
+        Yielded scans that a ``# probseg:`` declaration marks
+        ``beams_reversed`` (written from a clockwise ROS scan).
     notices : tuple of str
         Other things worth knowing, e.g. a non-standard FLASER beam count.
     """
@@ -213,6 +216,7 @@ class CarmenSummary:
     invalid_beams: dict[str, int]
     range_min_sources: dict[str, int]
     range_max_sources: dict[str, int]
+    reversed_scans: int
     notices: tuple[str, ...]
 
 
@@ -233,6 +237,7 @@ class _Tally:
     invalid: np.ndarray = field(default_factory=lambda: np.zeros(len(BeamStatus), dtype=np.int64))
     range_min_sources: Counter = field(default_factory=Counter)
     range_max_sources: Counter = field(default_factory=Counter)
+    reversed_scans: int = 0
     notices: dict = field(default_factory=dict)  # ordered set
 
 
@@ -398,6 +403,12 @@ class _Declared:
 
     range_min: float
     range_max: float
+    beams_reversed: bool
+
+    @classmethod
+    def of(cls, scan: Scan) -> "_Declared":
+        """What :func:`write_carmen` declares for ``scan``."""
+        return cls(float(scan.range_min), float(scan.range_max), bool(scan.beams_reversed))
 
 
 def _is_declaration(tokens: list[str]) -> bool:
@@ -405,7 +416,7 @@ def _is_declaration(tokens: list[str]) -> bool:
 
 
 def _parse_declaration(tokens: list[str]) -> _Declared:
-    """Parse ``# probseg: range_min <m> range_max <m>`` (keys in any order).
+    """Parse ``# probseg: range_min <m> range_max <m> beams_reversed <0|1>`` (keys in any order).
 
     Raises
     ------
@@ -416,7 +427,7 @@ def _parse_declaration(tokens: list[str]) -> _Declared:
     pairs = tokens[2:]
     if len(pairs) % 2:
         raise _LineError(f"probseg declaration: expected 'key value' pairs, got {' '.join(pairs)!r}")
-    values: dict[str, float] = {}
+    values: dict[str, float | bool] = {}
     for k in range(0, len(pairs), 2):
         key, text = pairs[k], pairs[k + 1]
         if key not in _DECLARED_KEYS:
@@ -425,14 +436,19 @@ def _parse_declaration(tokens: list[str]) -> _Declared:
             )
         if key in values:
             raise _LineError(f"probseg declaration: {key} given twice")
-        values[key] = float(_floats([text], k + 3, f"probseg declaration {key}")[0])
+        if key == "beams_reversed":
+            if text not in ("0", "1"):
+                raise _LineError(f"probseg declaration: beams_reversed (field {k + 4}) must be 0 or 1, got {text!r}")
+            values[key] = text == "1"
+        else:
+            values[key] = float(_floats([text], k + 3, f"probseg declaration {key}")[0])
     missing = [key for key in _DECLARED_KEYS if key not in values]
     if missing:
         raise _LineError(f"probseg declaration: missing {', '.join(missing)}")
-    low, high = values["range_min"], values["range_max"]
+    low, high = float(values["range_min"]), float(values["range_max"])
     if not (math.isfinite(low) and low >= 0 and high > low):
         raise _LineError(f"probseg declaration: need 0 <= range_min < range_max, got {low!r} and {high!r}")
-    return _Declared(range_min=low, range_max=high)
+    return _Declared(range_min=low, range_max=high, beams_reversed=bool(values["beams_reversed"]))
 
 
 def _range_interval(
@@ -644,6 +660,7 @@ class CarmenReader:
                 tally.invalid += np.bincount(scan.status.astype(np.intp), minlength=len(BeamStatus))
                 tally.range_min_sources[low_source] += 1
                 tally.range_max_sources[high_source] += 1
+                tally.reversed_scans += scan.beams_reversed
                 if low_source == "default":
                     tally.notices[_NO_RANGE_MIN] = None
                 yield scan
@@ -710,7 +727,8 @@ class CarmenReader:
             odom_pose=record.odom_pose,
         )
         status = classify_ranges(scan.ranges, scan.range_min, scan.range_max, tuple(sentinels), self.sentinel_tolerance)
-        return scan.replace(status=status), low_source, high_source
+        reversed_ = declared is not None and declared.beams_reversed
+        return scan.replace(status=status, beams_reversed=reversed_), low_source, high_source
 
     # -- summary -----------------------------------------------------------
     @property
@@ -738,6 +756,7 @@ class CarmenReader:
             invalid_beams={s.name.lower(): int(t.invalid[s]) for s in BeamStatus if s != BeamStatus.VALID and t.invalid[s]},
             range_min_sources=dict(t.range_min_sources),
             range_max_sources=dict(t.range_max_sources),
+            reversed_scans=t.reversed_scans,
             notices=tuple(t.notices),
         )
 
@@ -915,12 +934,13 @@ def write_carmen(
     with ``timestamp=None``. Invalid beams read back as
     ``BeamStatus.SENTINEL``: the reason code is not stored in the format.
 
-    No CARMEN laser message has a field for a scan's ``range_min``, and the
-    ``maximum_range`` of ROBOTLASER1 holds the sentinel (CARMEN's "no
-    return" code), so each scan's interval is declared, exactly, in a
-    ``# probseg: range_min <m> range_max <m>`` comment before the first scan
-    and wherever it changes. :func:`read_carmen` applies it to the lines
-    below; other CARMEN tools skip it as a comment.
+    No CARMEN laser message has a field for a scan's ``range_min`` or its
+    ``beams_reversed`` flag, and the ``maximum_range`` of ROBOTLASER1 holds
+    the sentinel (CARMEN's "no return" code), so these are declared, exactly,
+    in a ``# probseg: range_min <m> range_max <m> beams_reversed <0|1>``
+    comment before the first scan and wherever they change.
+    :func:`read_carmen` applies it to the lines below; other CARMEN tools skip
+    it as a comment.
     """
     if message not in ("auto", "FLASER", "ROBOTLASER1"):
         raise ConfigError(f"message must be 'auto', 'FLASER' or 'ROBOTLASER1', got {message!r}")
@@ -940,7 +960,7 @@ def write_carmen(
     with open_text_write(path) as out:
         out.write("# " + " ".join(_WRITER_HEADER) + f" {sentinel!r}\n")
         for index, scan in enumerate(scans):
-            attributes = _Declared(range_min=scan.range_min, range_max=scan.range_max)
+            attributes = _Declared.of(scan)
             if attributes != declared:
                 # Only when they change: a log from one sensor gets one line.
                 out.write(_declaration_line(attributes))
@@ -952,8 +972,10 @@ def write_carmen(
 
 def _declaration_line(attributes: _Declared) -> str:
     """The ``# probseg:`` comment that carries what CARMEN messages cannot, exactly."""
-    pairs = " ".join(f"{key} {float(getattr(attributes, key))!r}" for key in _DECLARED_KEYS)
-    return f"# {_DECLARATION_TAG} {pairs}\n"
+    return (
+        f"# {_DECLARATION_TAG} range_min {attributes.range_min!r} range_max {attributes.range_max!r} "
+        f"beams_reversed {int(attributes.beams_reversed)}\n"
+    )
 
 
 def _read_back_status(values: np.ndarray, scan: Scan, sentinel: float) -> np.ndarray:

@@ -1,12 +1,12 @@
 """Scan sequences as numpy ``.npz`` archives, round-tripping exactly.
 
-Layout (format version 1). For ``S`` scans of ``N_s`` beams, ``T = sum N_s``:
+Layout (format version 2). For ``S`` scans of ``N_s`` beams, ``T = sum N_s``:
 
 =================  ===========  ===============================================
 key                shape/dtype  meaning
 =================  ===========  ===============================================
 ``format``         () str       ``"probseg-scans"``
-``version``        () int64     1
+``version``        () int64     2
 ``offsets``        (S+1,) int64 beams of scan ``s`` are ``offsets[s]:offsets[s+1]``
 ``ranges``         (T,) f8      raw ranges, invalid ones as read (NaN, inf, ...)
 ``angles``         (T,) f8      beam angles, rad
@@ -22,7 +22,10 @@ key                shape/dtype  meaning
 ``has_odom_pose``  (S,) bool
 ``sensors``        (K,) str     JSON of each distinct SensorModel's fields
 ``sensor_index``   (S,) int64   which of ``sensors`` each scan uses
+``beams_reversed`` (S,) bool    :attr:`~probseg.scan.Scan.beams_reversed`
 =================  ===========  ===============================================
+
+Version 1 archives, which lack ``beams_reversed``, are read with it False.
 
 Floats are stored as float64 and the sensor fields as JSON (whose float
 representation reads back bit for bit), so ``read_npz(write_npz(scans))``
@@ -46,7 +49,9 @@ from ..scan import BeamStatus, Scan, SensorModel
 __all__ = ["read_npz", "write_npz", "NPZ_FORMAT", "NPZ_VERSION"]
 
 NPZ_FORMAT = "probseg-scans"
-NPZ_VERSION = 1
+NPZ_VERSION = 2
+#: Versions this reader knows; each one's keys beyond version 1's.
+_ADDED_KEYS: dict[int, tuple[str, ...]] = {1: (), 2: ("beams_reversed",)}
 
 _KEYS = (
     "format", "version", "offsets", "ranges", "angles", "status", "indices", "range_min", "range_max",
@@ -127,6 +132,7 @@ def write_npz(path: str | os.PathLike, scans: Iterable[Scan], *, compress: bool 
         has_odom_pose=np.array([scan.odom_pose is not None for scan in scans], dtype=bool),
         sensors=np.array(list(sensors), dtype=np.str_) if sensors else np.empty(0, dtype=np.str_),
         sensor_index=sensor_index,
+        beams_reversed=np.array([bool(scan.beams_reversed) for scan in scans], dtype=bool),
     )
     (np.savez_compressed if compress else np.savez)(path, **arrays)
     return len(scans)
@@ -168,6 +174,8 @@ def read_npz(path: str | os.PathLike) -> list[Scan]:
             if missing:
                 raise ParseError(f"not a probseg scan archive: missing {', '.join(missing)}", where)
             arrays = {k: data[k] for k in _KEYS}
+            # Read now, checked below once the version is known.
+            added = {k: data[k] for k in _ADDED_KEYS[NPZ_VERSION] if k in data.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         if isinstance(exc, ParseError):
             raise
@@ -177,13 +185,17 @@ def read_npz(path: str | os.PathLike) -> list[Scan]:
         offsets = np.asarray(arrays["offsets"]).astype(np.int64)
     except (TypeError, ValueError) as exc:
         raise ParseError(f"version and offsets must be integers: {exc}", where) from None
-    if str(arrays["format"]) != NPZ_FORMAT or version != NPZ_VERSION:
+    if str(arrays["format"]) != NPZ_FORMAT or version not in _ADDED_KEYS:
         raise ParseError(
             f"format {str(arrays['format'])!r} version {version}; "
-            f"this reader knows {NPZ_FORMAT!r} version {NPZ_VERSION}",
+            f"this reader knows {NPZ_FORMAT!r} versions {', '.join(map(str, _ADDED_KEYS))}",
             where,
         )
     n_scans = offsets.size - 1
+    missing = [k for k in _ADDED_KEYS[version] if k not in added]
+    if missing:
+        raise ParseError(f"version {version} archive without {', '.join(missing)}", where)
+    reversed_ = added["beams_reversed"] if version >= 2 else np.zeros(max(n_scans, 0), dtype=bool)
     total = int(offsets[-1]) if offsets.size else -1
     if offsets.ndim != 1 or n_scans < 0 or offsets[0] != 0 or np.any(np.diff(offsets) < 0):
         raise ParseError("offsets must start at 0 and never decrease", where)
@@ -193,6 +205,8 @@ def read_npz(path: str | os.PathLike) -> list[Scan]:
     for k in ("range_min", "range_max", "timestamp", "has_timestamp", "has_pose", "has_odom_pose", "sensor_index"):
         if arrays[k].shape != (n_scans,):
             raise ParseError(f"{k} has shape {arrays[k].shape}, expected ({n_scans},)", where)
+    if reversed_.shape != (n_scans,) or reversed_.dtype != np.bool_:
+        raise ParseError(f"beams_reversed must be ({n_scans},) bool, got {reversed_.shape} {reversed_.dtype}", where)
     for k in ("pose", "odom_pose"):
         if arrays[k].shape != (n_scans, 3):
             raise ParseError(f"{k} has shape {arrays[k].shape}, expected ({n_scans}, 3)", where)
@@ -218,6 +232,7 @@ def read_npz(path: str | os.PathLike) -> list[Scan]:
                 timestamp=float(arrays["timestamp"][s]) if arrays["has_timestamp"][s] else None,
                 pose=arrays["pose"][s].copy() if arrays["has_pose"][s] else None,
                 odom_pose=arrays["odom_pose"][s].copy() if arrays["has_odom_pose"][s] else None,
+                beams_reversed=bool(reversed_[s]),
             )
         )
     return scans

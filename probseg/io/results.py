@@ -26,9 +26,11 @@ import numpy as np
 
 from ..errors import InvalidInputError, NonFiniteError, ParseError
 from ..geometry import Line, Segment
+from ..scan import Scan
 
 __all__ = [
     "SCHEMA_VERSION",
+    "SCHEMA_VERSIONS",
     "RESULT_SCHEMA",
     "result_to_json",
     "segment_from_json",
@@ -39,9 +41,13 @@ __all__ = [
     "validate",
 ]
 
-#: Version of the per-scan JSON object. Bump the major number on any change
-#: that can break a reader; readers check it.
-SCHEMA_VERSION = "1.0"
+#: Version of the per-scan JSON object that this module writes. Bump the
+#: major number on any change that can break a reader; the minor number when
+#: a field is added that a reader of the same major version may ignore.
+SCHEMA_VERSION = "1.1"
+#: Versions that :func:`validate_result` accepts, oldest first. 1.1 added
+#: ``beams_reversed``.
+SCHEMA_VERSIONS: tuple[str, ...] = ("1.0", "1.1")
 
 _NUMBER = {"type": "number"}
 _POINT = {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 2}
@@ -50,7 +56,7 @@ _COUNTS = {"type": "object", "additionalProperties": {"type": "integer", "minimu
 #: JSON Schema (draft 2020-12) of one line of a results file.
 RESULT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "$id": "https://probseg.invalid/schema/result-1.0.json",
+    "$id": "https://probseg.invalid/schema/result-1.1.json",
     "title": "probseg segmentation result of one scan",
     "type": "object",
     "required": [
@@ -59,7 +65,7 @@ RESULT_SCHEMA: dict[str, Any] = {
     ],
     "additionalProperties": False,
     "properties": {
-        "schema_version": {"const": SCHEMA_VERSION},
+        "schema_version": {"enum": list(SCHEMA_VERSIONS)},
         "scan_index": {"type": "integer", "minimum": 0},
         "timestamp": {"type": ["number", "null"]},
         "method": {"type": "string", "minLength": 1},
@@ -85,6 +91,7 @@ RESULT_SCHEMA: dict[str, Any] = {
             },
         },
         "n_beams": {"type": "integer", "minimum": 0},
+        "beams_reversed": {"type": ["boolean", "null"]},
         "n_valid": {"type": "integer", "minimum": 0},
         "used_points": {"type": "integer", "minimum": 0},
         "used_fraction": {"type": "number", "minimum": 0, "maximum": 1},
@@ -186,7 +193,8 @@ def validate_result(obj: Any) -> None:
 
     Beyond the schema: ``n_points`` equals the number of indices, indices are
     strictly increasing and inside the scan, each covariance is symmetric
-    positive semi-definite, and ``used_points <= n_valid <= n_beams``.
+    positive semi-definite, ``used_points <= n_valid <= n_beams``, and
+    ``beams_reversed`` is present exactly from version 1.1 on.
 
     Raises
     ------
@@ -195,6 +203,11 @@ def validate_result(obj: Any) -> None:
     """
     problems = validate(obj, RESULT_SCHEMA)
     if not problems:
+        # A standard validator cannot tie a field to a version; say it here.
+        if obj["schema_version"] != "1.0" and "beams_reversed" not in obj:
+            problems.append(f"$: missing field 'beams_reversed' (required from 1.1 on, this is {obj['schema_version']})")
+        if obj["schema_version"] == "1.0" and "beams_reversed" in obj:
+            problems.append("$: field 'beams_reversed' is not in schema 1.0 (it came with 1.1)")
         if not obj["used_points"] <= obj["n_valid"] <= obj["n_beams"]:
             problems.append("$: need used_points <= n_valid <= n_beams")
         for k, seg in enumerate(obj["segments"]):
@@ -211,8 +224,9 @@ def validate_result(obj: Any) -> None:
                 problems.append(f"$.segments[{k}].cov: not symmetric positive semi-definite")
     if problems:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
-        raise InvalidInputError("result does not match schema " + SCHEMA_VERSION + ": "
-                                + "; ".join(problems[:3]) + more)
+        version = obj.get("schema_version") if isinstance(obj, dict) else None
+        version = version if version in SCHEMA_VERSIONS else SCHEMA_VERSION
+        raise InvalidInputError(f"result does not match schema {version}: " + "; ".join(problems[:3]) + more)
 
 
 # -- conversion ----------------------------------------------------------------
@@ -237,7 +251,7 @@ def _segment_to_json(seg: Segment, where: str) -> dict[str, Any]:
     }
 
 
-def result_to_json(result: Any, scan_index: int | None = None) -> dict[str, Any]:
+def result_to_json(result: Any, scan_index: int | None = None, *, scan: Scan | None = None) -> dict[str, Any]:
     """The JSON object of one :class:`~probseg.pipeline.SegmentationResult`.
 
     Parameters
@@ -245,6 +259,12 @@ def result_to_json(result: Any, scan_index: int | None = None) -> dict[str, Any]
     result : SegmentationResult
     scan_index : int, optional
         Position of the scan in its input; ``result.scan_index`` when omitted.
+    scan : Scan, optional
+        The scan the result came from. Its
+        :attr:`~probseg.scan.Scan.beams_reversed` becomes
+        ``"beams_reversed"``, which tells how ``indices`` map to the source
+        message; without it the field is ``null`` (not known), since the
+        result does not carry it.
 
     Returns
     -------
@@ -254,7 +274,8 @@ def result_to_json(result: Any, scan_index: int | None = None) -> dict[str, Any]
     Raises
     ------
     InvalidInputError
-        When no scan index is known.
+        When no scan index is known, or ``scan`` has another number of beams
+        than the result.
     NonFiniteError
         When a value is NaN or infinite (JSON cannot carry it; it would mean a
         bug upstream, so it is not silently written as null).
@@ -265,6 +286,10 @@ def result_to_json(result: Any, scan_index: int | None = None) -> dict[str, Any]
     if index is None:
         raise InvalidInputError("result_to_json needs a scan_index (the result carries none)")
     where = f"scan {int(index)}"
+    if scan is not None and scan.n_beams != result.n_beams:
+        raise InvalidInputError(
+            f"{where}: the scan given has {scan.n_beams} beams but the result {result.n_beams}; not its scan"
+        )
     removed: dict[str, dict[str, int]] = {}
     for stage in ("range_filter", "outlier_filter"):
         counts = result.diagnostics.get(stage, {}).get("removed")
@@ -283,6 +308,7 @@ def result_to_json(result: Any, scan_index: int | None = None) -> dict[str, Any]
         },
         "timings_ms": {k: max(0.0, v) for k, v in result.timings.milliseconds().items()},
         "n_beams": int(result.n_beams),
+        "beams_reversed": None if scan is None else bool(scan.beams_reversed),
         "n_valid": int(result.n_valid),
         "used_points": int(result.n_points_used),
         "used_fraction": float(result.used_fraction),

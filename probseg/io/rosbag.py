@@ -102,7 +102,8 @@ class RosbagSummary:
         Scans yielded and their beams.
     reversed_scans : int
         Scans with a negative ``angle_increment``; their beams were put in
-        counter-clockwise order (beam 0 is then the message's last beam).
+        counter-clockwise order (beam 0 is then the message's last beam) and
+        their :attr:`~probseg.scan.Scan.beams_reversed` is True.
     invalid_beams : dict of str to int
         Invalid beams by :class:`BeamStatus` name.
     """
@@ -208,19 +209,14 @@ class RosbagReader:
     def _scan(self, msg: Any, number: int, path: str) -> Scan:
         stamp = msg.header.stamp
         timestamp = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-        ranges = np.asarray(msg.ranges, dtype=np.float64)
         # float32 fields widen exactly to float64.
-        angle_min = float(msg.angle_min)
-        increment = float(msg.angle_increment)
-        if math.isfinite(increment) and increment < 0 and ranges.size:
-            angle_min = angle_min + increment * (ranges.size - 1)
-            increment = -increment
-            ranges = ranges[::-1].copy()
-            self._reversed += 1
+        ranges, angle_min, increment, flipped = _counter_clockwise(
+            np.asarray(msg.ranges, dtype=np.float64), float(msg.angle_min), float(msg.angle_increment)
+        )
         if ranges.size == 1 and not increment > 0:
             increment = 1.0  # one beam: the step is never used, but Scan needs one > 0
         try:
-            return Scan.from_laserscan(
+            scan = Scan.from_laserscan(
                 ranges,
                 angle_min,
                 increment,
@@ -233,6 +229,25 @@ class RosbagReader:
             raise ParseError(
                 f"topic {self.topic}, message {number} (stamp {timestamp:.9f}): {exc}", path
             ) from None
+        if flipped:
+            self._reversed += 1
+            scan = scan.replace(beams_reversed=True)
+        return scan
+
+
+def _counter_clockwise(
+    ranges: np.ndarray, angle_min: float, increment: float
+) -> tuple[np.ndarray, float, float, bool]:
+    """A LaserScan's beams in counter-clockwise order, as a Scan needs them.
+
+    A negative ``angle_increment`` (a sensor that sweeps clockwise) reverses
+    the beams: the last one, at ``angle_min + increment * (n - 1)``, becomes
+    beam 0. Returns ``(ranges, angle_min, increment, reversed)``; any other
+    geometry comes back unchanged, for :class:`Scan` to judge.
+    """
+    if not (math.isfinite(increment) and increment < 0 and ranges.size):
+        return ranges, angle_min, increment, False
+    return ranges[::-1].copy(), angle_min + increment * (ranges.size - 1), -increment, True
 
 
 def read_rosbag(
@@ -254,8 +269,9 @@ def read_rosbag(
     -------
     RosbagReader
         Iterable of :class:`~probseg.scan.Scan` with ``timestamp`` from the
-        header stamp and ``pose = odom_pose = None``; ``.summary`` and
-        ``.topics`` describe the bag.
+        header stamp and ``pose = odom_pose = None``, in counter-clockwise
+        beam order (``beams_reversed`` says when a clockwise message was
+        reversed); ``.summary`` and ``.topics`` describe the bag.
 
     Raises
     ------
