@@ -614,6 +614,9 @@ def test_rounding_keeps_validity_near_every_boundary(tmp_path, rng, precision):
         near[rng.choice(near.size, 10, replace=False)] = np.nan
         scan = _flaser_scan(near, range_min, range_max)
         scans.append((scan, sentinel))
+        # without a range_max, valid ranges reach up to the sentinel's tolerance band
+        below_band = sentinel - 0.02 - rng.uniform(1e-9, 10.0**-precision, 181)
+        scans.append((_flaser_scan(below_band, range_min), sentinel))
     for k, (scan, sentinel) in enumerate(scans):
         path = tmp_path / f"s{k}.log"
         write_carmen(path, [scan], sentinel=sentinel, precision=precision)

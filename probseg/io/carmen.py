@@ -1020,13 +1020,32 @@ def _range_tokens(scan: Scan, index: int, sentinel: float, precision: int | None
             f"{BeamStatus(int(exact_status[j])).name} (interval [{scan.range_min!r}, {scan.range_max!r}], "
             f"sentinel {sentinel!r} +- {_TOLERANCE} m)"
         )
-    exact = [repr(v) for v in np.where(valid, scan.ranges, sentinel).tolist()]
     if precision is None:
-        return exact
-    tokens = [f"{v:.{precision}f}" for v in scan.ranges.tolist()]
-    rounded = np.array([float(t) if ok else math.nan for t, ok in zip(tokens, valid.tolist())])
-    keep = valid & (_read_back_status(rounded, scan, sentinel) == BeamStatus.VALID)
-    return [t if k else e for t, e, k in zip(tokens, exact, keep.tolist())]
+        return [repr(v) for v in np.where(valid, scan.ranges, sentinel).tolist()]
+    tokens = [f"{v:.{precision}f}" if ok else repr(sentinel) for v, ok in zip(scan.ranges.tolist(), valid.tolist())]
+    # Rounding moves a value by at most half a unit of the last decimal, so
+    # only beams that close to a threshold can change status: parse just those.
+    at_risk = np.flatnonzero(valid & _near_thresholds(scan, sentinel, 10.0**-precision))
+    if at_risk.size:
+        rounded = np.array([float(tokens[j]) for j in at_risk.tolist()])
+        lost = at_risk[_read_back_status(rounded, scan, sentinel) != BeamStatus.VALID]
+        for j in lost.tolist():
+            tokens[j] = repr(float(scan.ranges[j]))
+    return tokens
+
+
+def _near_thresholds(scan: Scan, sentinel: float, margin: float) -> np.ndarray:
+    """Beams within ``margin`` of a value where the reader's status changes.
+
+    Those are 0, ``range_min``, ``range_max`` and the edges of the sentinel's
+    tolerance band (see :func:`~probseg.scan.classify_ranges`).
+    """
+    r = scan.ranges
+    near = np.zeros(r.shape, dtype=bool)
+    for edge in (0.0, scan.range_min, scan.range_max, sentinel - _TOLERANCE, sentinel + _TOLERANCE):
+        if math.isfinite(edge):
+            near |= np.abs(r - edge) <= margin
+    return near
 
 
 def _carmen_line(
