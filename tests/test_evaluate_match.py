@@ -57,11 +57,60 @@ def test_known_shift_gives_the_expected_errors_and_nees():
     m = match_segments(segs, truths)
     assert m.drho[0] == pytest.approx(0.02, abs=1e-12)
     assert m.dtheta[0] == pytest.approx(np.deg2rad(0.5), abs=1e-12)
-    # (0.02 / 0.01)^2 + (0.5 / 0.5)^2 = 5, inside the 95 % ellipse (5.99).
-    assert m.nees[0] == pytest.approx(5.0, rel=1e-9)
+    # The NEES is taken at the segment's midpoint a: the truth x = 2 lies
+    # 2.0 - a_x from it, and the covariance moves there with
+    # J = [[1, -h], [0, 1]], h the position of a along the segment's line.
+    s = segs[0]
+    a = 0.5 * (s.start + s.end)
+    h = -a[0] * np.sin(s.line.theta) + a[1] * np.cos(s.line.theta)
+    J = np.array([[1.0, -h], [0.0, 1.0]])
+    e = np.array([a[0] - 2.0, np.deg2rad(0.5)])
+    expected = float(e @ np.linalg.solve(J @ s.line.cov @ J.T, e))
+    assert m.nees[0] == pytest.approx(expected, rel=1e-9)
+    # Near the origin's foot the two forms agree: (0.02 / 0.01)^2 + (0.5 / 0.5)^2 = 5.
+    assert expected == pytest.approx(5.0, rel=0.01)
     t = truth_metrics(segs, truths)
     assert t.mean_drho == pytest.approx(0.02) and t.rms_drho == pytest.approx(0.02) and t.sigma_drho == 0.0
-    assert t.mean_nees == pytest.approx(5.0) and t.coverage == 1.0
+    assert t.mean_nees == pytest.approx(expected) and t.coverage == 1.0
+
+
+def test_the_nees_of_short_far_fits_is_chi_square_at_the_segment_not_at_the_origin():
+    # 5 points over 0.5 m at 7 m with 3 cm noise (Schaefer et al.'s sensor):
+    # sigma_theta is about 4.5 degrees, and rho's error is mostly theta's times
+    # 7 m. Correct TLS fits then leave (rho, theta) errors on a curve that
+    # bends out of the tangent ellipse; at the segment they are Gaussian.
+    from probseg.fitting import fit_line_tls
+    from probseg.gaussian import polar_to_cartesian
+
+    rng = np.random.default_rng(5)
+    truth = wall_x(7.0, -5.0, 5.0)
+    nees_seg, nees_origin = [], []
+    for _ in range(1500):
+        phi = np.deg2rad(1.0) * (np.arange(5) - 2.0 + rng.uniform(-3.0, 3.0))
+        r = 7.0 / np.cos(phi) + rng.normal(0.0, 0.03, 5)
+        pc = np.zeros((5, 2, 2))
+        pc[:, 0, 0] = 0.03**2
+        xy, cov = polar_to_cartesian(r, phi, pc)
+        line = fit_line_tls(xy, cov)
+        t = line.direction @ xy.T
+        seg = Segment(line, line.foot + t.min() * line.direction, line.foot + t.max() * line.direction, np.arange(5))
+        a = 0.5 * (seg.start + seg.end)
+        e = np.array([a[0] - 7.0, np.angle(np.exp(1j * line.theta))])  # truth x = 7: offset at a, angle
+        nees_seg.append(float(e @ np.linalg.solve(line.covariance_at(a), e)))
+        m = match_segments([seg], [truth], covariance_alpha=0.0027)
+        if m.nees.size:  # matched: the matching's NEES is this one
+            assert m.nees[0] == pytest.approx(nees_seg[-1], rel=1e-9)
+        e = np.array([line.rho - 7.0, np.angle(np.exp(1j * line.theta))])
+        nees_origin.append(float(e @ np.linalg.solve(line.cov, e)))
+    nees_seg, nees_origin = np.array(nees_seg), np.array(nees_origin)
+    assert 1.8 <= nees_seg.mean() <= 2.2
+    assert np.mean(nees_seg > 11.8) <= 0.01          # 0.27 % nominal
+    assert nees_origin.mean() > 5.0 and np.mean(nees_origin > 11.8) > 0.1
+    # Line.covariance_at is the same move for one line.
+    line = Line.from_params(7.0, 0.3, np.array([[5e-3, 5e-3], [5e-3, 6e-3]]))
+    p = line.foot + 0.8 * line.direction
+    np.testing.assert_allclose(line.covariance_at(p), [[5e-3 - 1.6 * 5e-3 + 0.64 * 6e-3, 5e-3 - 0.8 * 6e-3],
+                                                       [5e-3 - 0.8 * 6e-3, 6e-3]], rtol=1e-12)
 
 
 def test_thresholds_reject_far_lines_and_non_overlapping_segments():

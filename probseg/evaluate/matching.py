@@ -23,9 +23,12 @@ be fitted to 2°, however well its points are grouped).
 Each extracted segment matches at most one truth, the close one with the
 largest overlap (then the smallest normalised line difference); a truth may be
 matched by several extracted fragments. The consistency of the segment's covariance
-is the NEES ``e^T C^-1 e`` of ``e = (Δrho, Δtheta)``, which for a consistent
-estimator follows a chi-square with 2 degrees of freedom: mean 2, and 95 % of
-the pairs inside the 95 % ellipse (NEES <= 5.99).
+is the NEES ``e^T C_a^-1 e`` with both lines written as (offset at the segment's
+midpoint, theta) (:func:`probseg.geometry.anchored_covariance`), which for a
+consistent estimator follows a chi-square with 2 degrees of freedom: mean 2, and
+95 % of the pairs inside the 95 % ellipse (NEES <= 5.99). In ``(Δrho, Δtheta)``
+a correct fit of a short segment far from the origin would often fail: its
+errors lie on a curve that bends out of the tangent ellipse.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..gating import chi2_threshold
 from ..gaussian import mahalanobis_squared
-from ..geometry import Segment, wrap_angle
+from ..geometry import Segment, anchored_covariance, wrap_angle
 
 __all__ = [
     "split_clutter", "Match", "TruthMetrics", "match_segments", "truth_metrics", "accumulate"]
@@ -65,8 +68,10 @@ class Match:
         Fraction inside the extents of all truths whose line is close (the
         quantity tested against ``min_overlap``).
     nees : ndarray, shape (K,)
-        ``e^T C^-1 e`` with the extracted line's covariance; inf where that
-        covariance is singular.
+        ``e^T C_a^-1 e`` at the extracted segment's midpoint ``a``: ``e`` is the
+        truth's offset from ``a`` along the segment's normal and the angle
+        difference, ``C_a`` the segment's covariance moved to ``a``; inf where
+        that covariance is singular.
     fragments : ndarray of int, shape (T,)
         Number of extracted segments matched to each truth segment.
     consistent : ndarray of bool, shape (S,)
@@ -216,8 +221,9 @@ def match_segments(
         overlap = np.where(span > 0, inside / span, point_in)
     close = (np.abs(drho) <= max_drho) & (np.abs(dtheta) <= np.deg2rad(max_dtheta_deg))
     seg_cov = np.array([np.asarray(s.line.cov, dtype=np.float64) for s in segments]).reshape(S, 2, 2)
+    pair_nees = _pair_nees(s_rho, s_theta, 0.5 * (s_start + s_end), seg_cov, t_rho, t_theta, flip)
     if covariance_alpha is not None:
-        close |= _pair_nees(drho, dtheta, seg_cov, flip) <= chi2_threshold(covariance_alpha, 2)
+        close |= pair_nees <= chi2_threshold(covariance_alpha, 2)
     # Pieces of one wall cut apart by a thin occluder (a chair leg hiding one
     # beam) are separate truths; a segment across them lies along the wall all
     # the same, so its overlap counts with every close truth.
@@ -237,16 +243,11 @@ def match_segments(
         cover = np.where(t_span[None, :] > 0, inside / t_span[None, :], t_point_in)
     covered = (close & matched[:, None] & (cover >= min_overlap)).any(axis=0)
     e_rho, e_theta = drho[seg, tr], dtheta[seg, tr]
-    cov = seg_cov[seg].copy()
-    flipped = flip[seg, tr]
-    cov[flipped, 0, 1] *= -1.0  # the Jacobian of (rho, theta) -> (-rho, theta + pi) is diag(-1, 1)
-    cov[flipped, 1, 0] *= -1.0
-    nees = mahalanobis_squared(np.column_stack((e_rho, e_theta)), cov) if seg.size else empty_f
+    nees = pair_nees[seg, tr] if seg.size else empty_f
     consistent = np.zeros(S, dtype=bool)
     loose = np.flatnonzero(~matched)
     if loose.size:
-        d2 = _pair_nees(drho[loose], dtheta[loose], seg_cov[loose], flip[loose])
-        near = (overlap[loose] >= min_overlap) & (d2 <= chi2_threshold(consistent_alpha, 2))
+        near = (overlap[loose] >= min_overlap) & (pair_nees[loose] <= chi2_threshold(consistent_alpha, 2))
         consistent[loose] = near.any(axis=1)
     return Match(
         truth_of=truth_of,
@@ -268,17 +269,27 @@ def match_segments(
     )
 
 
-def _pair_nees(drho: np.ndarray, dtheta: np.ndarray, cov: np.ndarray, flip: np.ndarray) -> np.ndarray:
-    """NEES of every (segment, truth) difference, shape (S, T), with each segment's covariance.
+def _pair_nees(s_rho: np.ndarray, s_theta: np.ndarray, anchor: np.ndarray, cov: np.ndarray,
+               t_rho: np.ndarray, t_theta: np.ndarray, flip: np.ndarray) -> np.ndarray:
+    """NEES of every (segment, truth) pair, shape (S, T), at each segment's midpoint.
 
-    Where the normals are opposite the difference is of ``(-rho, theta + pi)``,
-    whose covariance has the off-diagonal negated (Jacobian ``diag(-1, 1)``).
+    Both lines are written as ``(offset at the anchor, theta)``
+    (:func:`probseg.geometry.anchored_covariance`): the segment's covariance
+    moved there, and the truth with its normal on the segment's side (``(-rho,
+    theta + pi)`` where the normals are opposite), its offset exact. In
+    ``(rho, theta)`` a short segment far from the origin would fail against
+    its own wall for the curvature of that parametrisation alone.
     """
-    Cs = np.broadcast_to(cov[:, None], (*drho.shape, 2, 2)).copy()
-    Cs[..., 0, 1] = np.where(flip, -Cs[..., 0, 1], Cs[..., 0, 1])
-    Cs[..., 1, 0] = Cs[..., 0, 1]
+    Ca = anchored_covariance(s_theta, cov, anchor)
+    rt = np.where(flip, -t_rho[None, :], t_rho[None, :])
+    tt = np.where(flip, t_theta[None, :] + np.pi, t_theta[None, :])
+    ax, ay = anchor[:, 0][:, None], anchor[:, 1][:, None]
+    own = s_rho - (anchor[:, 0] * np.cos(s_theta) + anchor[:, 1] * np.sin(s_theta))  # ~0: on its line
+    e_offset = own[:, None] - (rt - (ax * np.cos(tt) + ay * np.sin(tt)))
+    e_theta = wrap_angle(s_theta[:, None] - tt)
+    Cs = np.broadcast_to(Ca[:, None], (*e_offset.shape, 2, 2))
     with np.errstate(invalid="ignore"):
-        return mahalanobis_squared(np.stack((drho, dtheta), axis=-1), Cs)
+        return mahalanobis_squared(np.stack((e_offset, e_theta), axis=-1), Cs)
 
 
 @dataclass(frozen=True)
