@@ -198,7 +198,8 @@ def _cmd_segment(args: argparse.Namespace) -> int:
                                outlier_filter=args.outlier_filter, fit=args.fit, progress=progress,
                                total=args.limit)
         for result in results:
-            out.write(json.dumps(result_to_json(result), allow_nan=False, separators=(",", ":")) + "\n")
+            out.write(json.dumps(result_to_json(result, scan=keep[0]), allow_nan=False,
+                                 separators=(",", ":")) + "\n")
             if plot_dir is not None:
                 _plot_one(keep[0], result, plot_dir)
             n += 1

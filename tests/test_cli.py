@@ -268,8 +268,6 @@ def test_cli_usage_errors_return_two(capsys):
     assert "invalid choice" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(strict=True, reason="probseg/cli.py calls result_to_json(result) without scan=, so "
-                   "beams_reversed is null; remove this marker when it passes the scan")
 def test_cli_says_when_a_clockwise_scan_was_reversed(tmp_path, capsys):
     rosbags = pytest.importorskip("rosbags")
     from rosbags.rosbag2 import StoragePlugin, Writer
