@@ -126,7 +126,7 @@ def run_method(label: str, scans: Sequence[Any], method: str, gate: Any = None, 
     from .plot import plot_segments, save_figure
 
     results = list(segment_many(scans, method, gate=gate, rng=np.random.default_rng(seed), warm_start=warm_start))
-    write_results(out_dir / f"{label}.jsonl", results)
+    write_results(out_dir / f"{label}.jsonl", results, scans=scans)
     k = min(plot_index, len(scans) - 1)
     title = f"{label}: scan {k}, {results[k].n_segments} segments\ngate: {results[k].gate_description}"
     ax = plot_segments(scans[k], results[k], truth=None if truths is None else truths[k], title=title,

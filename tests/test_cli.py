@@ -473,7 +473,15 @@ def test_write_results_to_open_file(sim_pairs):
     assert write_results(buf, results) == 2
     objs = read_lines(buf.getvalue())
     assert [o["scan_index"] for o in objs] == [5, 6]
+    assert [o["beams_reversed"] for o in objs] == [None, None]
     assert list(read_results(io.StringIO(buf.getvalue()))) == objs
+    # With the scans, every line says how its indices map to the message.
+    scans = [s for s, _ in sim_pairs[:2]]
+    buf = io.StringIO()
+    assert write_results(buf, results, scans=scans) == 2
+    assert [o["beams_reversed"] for o in read_lines(buf.getvalue())] == [False, False]
+    with pytest.raises(InvalidInputError, match="scans ran out at result 1"):
+        write_results(io.StringIO(), results, scans=scans[:1])
 
 
 def test_demo_writes_a_figure_and_results_per_method(tmp_path, capsys):

@@ -352,7 +352,7 @@ def _open(target: Any, mode: str) -> Iterator[IO[str]]:
 
 
 def write_results(path_or_file: Any, results: Iterable[Any], *, start_index: int = 0,
-                  flush: bool = False) -> int:
+                  flush: bool = False, scans: Iterable[Any] | None = None) -> int:
     """Write results as JSON Lines, one object per scan, as they arrive.
 
     Parameters
@@ -366,17 +366,33 @@ def write_results(path_or_file: Any, results: Iterable[Any], *, start_index: int
         Scan index of the first result that carries none.
     flush : bool
         Flush after every line (for a pipe that a reader follows).
+    scans : iterable of Scan, optional
+        The scan of each result, in the same order, so that every line says
+        whether its beams were reversed (``beams_reversed``, otherwise null).
+        Consumed alongside ``results``; it must not run out first.
 
     Returns
     -------
     int
         The number of lines written.
+
+    Raises
+    ------
+    InvalidInputError
+        When ``scans`` runs out before ``results``.
     """
     n = 0
+    scan_iter = None if scans is None else iter(scans)
     with _open(path_or_file, "w") as f:
         for k, result in enumerate(results):
+            scan = None
+            if scan_iter is not None and not isinstance(result, dict):
+                try:
+                    scan = next(scan_iter)
+                except StopIteration:
+                    raise InvalidInputError(f"write_results: scans ran out at result {k}") from None
             obj = result if isinstance(result, dict) else result_to_json(
-                result, result.scan_index if result.scan_index is not None else start_index + k)
+                result, result.scan_index if result.scan_index is not None else start_index + k, scan=scan)
             f.write(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n")
             if flush:
                 f.flush()
