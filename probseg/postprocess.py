@@ -379,10 +379,10 @@ def _fit_many(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, method: 
         M22 = suau + 2.0 * sdbu + sddc
         det = A11 * A22 - A12 * A21
         bad |= ~(np.abs(det) > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # a bad group is refitted alone below
             Ai = np.stack((A22, -A12, -A21, A11), axis=-1).reshape(k, 2, 2) / det[:, None, None]
-        M = np.stack((M11, M12, M12, M22), axis=-1).reshape(k, 2, 2)
-        C = Ai @ M @ np.swapaxes(Ai, -1, -2)
+            M = np.stack((M11, M12, M12, M22), axis=-1).reshape(k, 2, 2)
+            C = Ai @ M @ np.swapaxes(Ai, -1, -2)
     else:
         # One EIF pass (eqs. 36-38) linearised at the TLS line: h = d, H = (-1, u), R = G S G^T = a.
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -362,6 +362,120 @@ def _extract(points: ScanPoints, candidates: np.ndarray, voters: np.ndarray, gri
     return found, Line.from_params(r, t, c)
 
 
+def _close_points_many(points: ScanPoints, lines: list[tuple[float, float, np.ndarray]],
+                       gate: Gate) -> list[np.ndarray]:
+    """:func:`_close_points` of every point for many lines, in one pass over points x lines."""
+    if not lines:
+        return []
+    rho = np.array([ln[0] for ln in lines])
+    theta = np.array([ln[1] for ln in lines])
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = points.xy[:, 0:1], points.xy[:, 1:2]
+    d = x * c + y * s - rho  # (N, L)
+    if gate.needs_variance:
+        cov = points.cov
+        var = cov[:, 0, 0:1] * (c * c) + cov[:, 0, 1:2] * (2.0 * c * s) + cov[:, 1, 1:2] * (s * s)
+        h1 = y * c - x * s
+        L = np.array([ln[2] for ln in lines])
+        var += (L[:, 1, 1] * h1 - 2.0 * L[:, 0, 1]) * h1 + L[:, 0, 0]  # eq. 46, as point_line_residual_variance
+        ok = np.asarray(gate.accept(d.ravel(), var.ravel()), dtype=bool).reshape(d.shape)
+    else:
+        r = np.broadcast_to(points.polar[:, 0:1], d.shape).ravel()
+        ok = np.asarray(gate.accept(d.ravel(), ranges=r), dtype=bool).reshape(d.shape)
+    return [np.flatnonzero(col) for col in ok.T]
+
+
+def _refit_many(points: ScanPoints, fits: list[np.ndarray], trusted: bool,
+                theta0: list[float]) -> list[tuple[float, float, np.ndarray] | None]:
+    """:func:`_refit` of many point sets: one batched TLS (the postprocessing's) when the points are trusted."""
+    if trusted and fits:
+        from ..postprocess import _fit_many  # the batched TLS with covariance of §6.2
+
+        flat = np.concatenate(fits)
+        bounds = np.concatenate(([0], np.cumsum([f.size for f in fits])))
+        try:
+            return [(ln.rho, ln.theta, ln.cov) for ln in _fit_many(points, flat, bounds, "tls")]
+        except FitError:
+            pass  # some set defines no line: fit them one by one, which says which
+    return [_refit(points.xy.take(f, axis=0), points.cov.take(f, axis=0), t, trusted) for f, t in zip(fits, theta0)]
+
+
+def _extract_many(points: ScanPoints, voters: list[np.ndarray], grid: HoughGrid, cells: list[tuple[int, int]],
+                  gate: Gate, refits: int, max_gap: int, trusted: bool) -> list[tuple[np.ndarray, Line]]:
+    """:func:`_extract` of every cell with all points as candidates, the refit rounds of all cells together.
+
+    The cells are independent (Hough by neighbourship removes no points), so
+    round ``k`` of every cell still refitting is one batched fit and one
+    gating pass over points x lines; each cell follows the same steps and
+    stops as it would alone. A point set fitted before (by any cell, in any
+    round) is not fitted again.
+    """
+    n_cells = len(cells)
+    cell_cov = grid.cell_covariance()
+    cell_lines = [(float(grid.rho_centres[i]), float(grid.thetas[j]), cell_cov) for i, j in cells]
+    found: list[np.ndarray | None] = [None] * n_cells
+    line_of: list[tuple[float, float, np.ndarray]] = list(cell_lines)
+    refitted_once = [False] * n_cells
+    # Cells without refits (or with fewer than two voters) gate against their own line.
+    at_cell = [c for c in range(n_cells) if refits <= 0 or voters[c].size < 2]
+    active = [c for c in range(n_cells) if not (refits <= 0 or voters[c].size < 2)]
+    current = {c: voters[c] for c in active}
+    memo: dict[bytes, tuple[tuple[float, float, np.ndarray] | None, np.ndarray | None]] = {}
+    for k in range(max(refits, 0)):
+        if not active:
+            break
+        fits = {c: _longest_run(current[c], points.indices, max_gap) for c in active}
+        keys = {c: fits[c].tobytes() for c in active}
+        todo: dict[bytes, int] = {}
+        for c in active:
+            if keys[c] not in memo and keys[c] not in todo:
+                todo[keys[c]] = c
+        if todo:
+            owners = list(todo.values())
+            refitted = _refit_many(points, [fits[c] for c in owners], trusted, [line_of[c][1] for c in owners])
+            good = [q for q in refitted if q is not None]
+            gated = iter(_close_points_many(points, good, gate))
+            for key, q in zip(todo, refitted):
+                memo[key] = (q, None if q is None else next(gated))
+        still = []
+        for c in active:
+            q, new = memo[keys[c]]
+            if q is None:  # no direction in the data: keep the last line
+                if k == 0:
+                    at_cell.append(c)
+                else:
+                    found[c] = current[c]
+                continue
+            line_of[c] = q
+            refitted_once[c] = True
+            assert new is not None
+            if new.size < 2 or (new.size == current[c].size and bool((new == current[c]).all())):
+                found[c] = new
+                continue
+            current[c] = new
+            still.append(c)
+        active = still
+    for c in active:  # refits ran out
+        found[c] = current[c]
+    at_cell.sort()
+    for c, members in zip(at_cell, _close_points_many(points, [cell_lines[c] for c in at_cell], gate)):
+        found[c] = members
+        line_of[c] = cell_lines[c]
+        refitted_once[c] = False
+    out = []
+    for c in range(n_cells):
+        r, t, cv = line_of[c]
+        if refitted_once[c] and r > 0.0 and -math.pi < t <= math.pi and cv[0, 0] >= 0.0 and cv[1, 1] >= 0.0 \
+                and cv[0, 1] == cv[1, 0] and cv[0, 0] * cv[1, 1] - cv[0, 1] * cv[1, 0] >= 0.0:
+            line = Line(r, t, cv.copy())  # normalised and PSD already (see _extract)
+        elif refitted_once[c]:
+            line = Line.from_params(r, t, cv)
+        else:
+            line = Line.from_thesis(r, t, cv)
+        out.append((found[c], line))
+    return out
+
+
 def _one_spot(xy: np.ndarray) -> bool:
     """All points identical: they define no line."""
     return bool(np.all(xy == xy[:1]))
@@ -686,18 +800,14 @@ class HoughNeighbour(_HoughCommon):
             first = first[np.lexsort((where[first], -v[first]))]
             cells = [divmod(int(f), n_theta) for f in where[first]]
             votes = [int(x) for x in v[first]]
-        everyone = np.arange(n)
-        memo: dict = {}  # every extraction gates all points with the same gate
         members: list[np.ndarray] = []
         lines: list[Line] = []
         discarded = 0
         degenerate = 0
         n_found: list[int] = []
-        for cell in cells:
-            best = cell[0] * n_theta + cell[1]
-            voters = np.flatnonzero(flat[:, cell[1]] == best)
-            found, line = _extract(points, everyone, voters, grid, cell, gate, self.refits, self.max_invalids + 1,
-                                   trusted, memo)
+        voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]
+        for found, line in _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1,
+                                         trusted):
             n_found.append(int(found.size))
             if found.size < self.min_points:
                 discarded += 1
