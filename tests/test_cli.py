@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -139,11 +140,11 @@ def test_beams_reversed_comes_from_the_scan_and_with_version_1_1(sim_pairs):
     # a 1.1 object must say it; a 1.0 object (written before the field existed) must not
     missing = dict(flipped)
     del missing["beams_reversed"]
-    with pytest.raises(InvalidInputError, match="missing field 'beams_reversed' .*required from 1.1 on"):
+    with pytest.raises(InvalidInputError, match="missing required field 'beams_reversed' .*required from 1.1 on"):
         validate_result(missing)
     old = dict(missing, schema_version="1.0")
     validate_result(old)
-    with pytest.raises(InvalidInputError, match="schema 1.0: .*'beams_reversed' is not in schema 1.0"):
+    with pytest.raises(InvalidInputError, match="schema 1.0: .*field 'beams_reversed' not allowed here .*absent in 1.0"):
         validate_result(dict(old, beams_reversed=False))
 
 
@@ -482,6 +483,16 @@ def test_write_results_to_open_file(sim_pairs):
     assert [o["beams_reversed"] for o in read_lines(buf.getvalue())] == [False, False]
     with pytest.raises(InvalidInputError, match="scans ran out at result 1"):
         write_results(io.StringIO(), results, scans=scans[:1])
+    # A ready-made object takes its scan too, so the next result gets its own.
+    reversed_second = [scans[0], dataclasses.replace(scans[1], beams_reversed=True)]
+    buf = io.StringIO()
+    write_results(buf, [result_to_json(results[0], 5, scan=scans[0]), results[1]], scans=reversed_second)
+    assert [o["beams_reversed"] for o in read_lines(buf.getvalue())] == [False, True]
+    # The schema alone (any draft 2020-12 validator) ties the field to the version.
+    obj = read_lines(buf.getvalue())[1]
+    assert validate(obj, RESULT_SCHEMA) == []
+    assert validate({k: v for k, v in obj.items() if k != "beams_reversed"}, RESULT_SCHEMA)
+    assert validate({**obj, "schema_version": "1.0"}, RESULT_SCHEMA)
 
 
 def test_demo_writes_a_figure_and_results_per_method(tmp_path, capsys):

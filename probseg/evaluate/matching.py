@@ -221,7 +221,7 @@ def match_segments(
         overlap = np.where(span > 0, inside / span, point_in)
     close = (np.abs(drho) <= max_drho) & (np.abs(dtheta) <= np.deg2rad(max_dtheta_deg))
     seg_cov = np.array([np.asarray(s.line.cov, dtype=np.float64) for s in segments]).reshape(S, 2, 2)
-    pair_nees = _pair_nees(s_rho, s_theta, 0.5 * (s_start + s_end), seg_cov, t_rho, t_theta, flip)
+    pair_nees = _pair_nees(s_rho, s_theta, 0.5 * (s_start + s_end), seg_cov, t_rho, t_theta, flip, dtheta)
     if covariance_alpha is not None:
         close |= pair_nees <= chi2_threshold(covariance_alpha, 2)
     # Pieces of one wall cut apart by a thin occluder (a chair leg hiding one
@@ -270,23 +270,25 @@ def match_segments(
 
 
 def _pair_nees(s_rho: np.ndarray, s_theta: np.ndarray, anchor: np.ndarray, cov: np.ndarray,
-               t_rho: np.ndarray, t_theta: np.ndarray, flip: np.ndarray) -> np.ndarray:
+               t_rho: np.ndarray, t_theta: np.ndarray, flip: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """NEES of every (segment, truth) pair, shape (S, T), at each segment's midpoint.
 
     Both lines are written as ``(offset at the anchor, theta)``
     (:func:`probseg.geometry.anchored_covariance`): the segment's covariance
     moved there, and the truth with its normal on the segment's side (``(-rho,
-    theta + pi)`` where the normals are opposite), its offset exact. In
-    ``(rho, theta)`` a short segment far from the origin would fail against
-    its own wall for the curvature of that parametrisation alone.
+    -n)`` where the normals are opposite: a sign, so that an exact match stays
+    exactly 0), its offset exact; ``dtheta`` is the pairs' wrapped angle
+    difference on that side. In ``(rho, theta)`` a short segment far from the
+    origin would fail against its own wall for the curvature of that
+    parametrisation alone.
     """
     Ca = anchored_covariance(s_theta, cov, anchor)
-    rt = np.where(flip, -t_rho[None, :], t_rho[None, :])
-    tt = np.where(flip, t_theta[None, :] + np.pi, t_theta[None, :])
+    sign = np.where(flip, -1.0, 1.0)
     ax, ay = anchor[:, 0][:, None], anchor[:, 1][:, None]
     own = s_rho - (anchor[:, 0] * np.cos(s_theta) + anchor[:, 1] * np.sin(s_theta))  # ~0: on its line
-    e_offset = own[:, None] - (rt - (ax * np.cos(tt) + ay * np.sin(tt)))
-    e_theta = wrap_angle(s_theta[:, None] - tt)
+    truth = sign * (t_rho[None, :] - (ax * np.cos(t_theta)[None, :] + ay * np.sin(t_theta)[None, :]))
+    e_offset = own[:, None] - truth
+    e_theta = dtheta
     Cs = np.broadcast_to(Ca[:, None], (*e_offset.shape, 2, 2))
     with np.errstate(invalid="ignore"):
         return mahalanobis_squared(np.stack((e_offset, e_theta), axis=-1), Cs)

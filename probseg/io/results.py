@@ -63,6 +63,10 @@ RESULT_SCHEMA: dict[str, Any] = {
         "schema_version", "scan_index", "timestamp", "method", "gate",
         "timings_ms", "n_beams", "n_valid", "used_points", "used_fraction", "segments",
     ],
+    # beams_reversed came with 1.1: absent in 1.0 objects, required from 1.1 on.
+    "if": {"properties": {"schema_version": {"const": "1.0"}}},
+    "then": {"not": {"required": ["beams_reversed"]}},
+    "else": {"required": ["beams_reversed"]},
     "additionalProperties": False,
     "properties": {
         "schema_version": {"enum": list(SCHEMA_VERSIONS)},
@@ -161,6 +165,14 @@ def _errors(value: Any, schema: Mapping[str, Any], where: str) -> Iterator[str]:
         if "items" in schema:
             for i, item in enumerate(value):
                 yield from _errors(item, schema["items"], f"{where}[{i}]")
+    if "not" in schema and not any(True for _ in _errors(value, schema["not"], where)):
+        banned = schema["not"].get("required") if set(schema["not"]) == {"required"} else None
+        yield (f"{where}: field {', '.join(map(repr, banned))} not allowed here" if banned
+               else f"{where}: must not match {schema['not']}")
+    if "if" in schema:
+        branch = "then" if not any(True for _ in _errors(value, schema["if"], where)) else "else"
+        if branch in schema:
+            yield from _errors(value, schema[branch], where)
     if isinstance(value, dict):
         for key in schema.get("required", ()):
             if key not in value:
@@ -182,8 +194,9 @@ def validate(value: Any, schema: Mapping[str, Any]) -> list[str]:
     Supports the keywords that :data:`RESULT_SCHEMA` uses: ``type`` (one or a
     list), ``const``, ``enum``, ``required``, ``properties``,
     ``additionalProperties`` (bool or schema), ``items``, ``minItems``,
-    ``maxItems``, ``minimum``, ``maximum``, ``minLength``. Numbers must also
-    be finite, since JSON has no NaN.
+    ``maxItems``, ``minimum``, ``maximum``, ``minLength``, ``not`` and
+    ``if`` / ``then`` / ``else``. Numbers must also be finite, since JSON has
+    no NaN.
     """
     return list(_errors(value, schema, "$"))
 
@@ -203,11 +216,6 @@ def validate_result(obj: Any) -> None:
     """
     problems = validate(obj, RESULT_SCHEMA)
     if not problems:
-        # A standard validator cannot tie a field to a version; say it here.
-        if obj["schema_version"] != "1.0" and "beams_reversed" not in obj:
-            problems.append(f"$: missing field 'beams_reversed' (required from 1.1 on, this is {obj['schema_version']})")
-        if obj["schema_version"] == "1.0" and "beams_reversed" in obj:
-            problems.append("$: field 'beams_reversed' is not in schema 1.0 (it came with 1.1)")
         if not obj["used_points"] <= obj["n_valid"] <= obj["n_beams"]:
             problems.append("$: need used_points <= n_valid <= n_beams")
         for k, seg in enumerate(obj["segments"]):
@@ -223,6 +231,9 @@ def validate_result(obj: Any) -> None:
             if abs(c[0, 1] - c[1, 0]) > 1e-9 * scale or np.linalg.eigvalsh(c).min() < -1e-9 * scale:
                 problems.append(f"$.segments[{k}].cov: not symmetric positive semi-definite")
     if problems:
+        if any("'beams_reversed'" in p for p in problems):
+            problems = [p + " (beams_reversed came with schema 1.1: absent in 1.0, required from 1.1 on)"
+                        if "'beams_reversed'" in p else p for p in problems]
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
         version = obj.get("schema_version") if isinstance(obj, dict) else None
         version = version if version in SCHEMA_VERSIONS else SCHEMA_VERSION
@@ -369,7 +380,8 @@ def write_results(path_or_file: Any, results: Iterable[Any], *, start_index: int
     scans : iterable of Scan, optional
         The scan of each result, in the same order, so that every line says
         whether its beams were reversed (``beams_reversed``, otherwise null).
-        Consumed alongside ``results``; it must not run out first.
+        Consumed alongside ``results``, one per result (a ready-made dict
+        keeps its own field but takes its scan); it must not run out first.
 
     Returns
     -------
@@ -386,7 +398,7 @@ def write_results(path_or_file: Any, results: Iterable[Any], *, start_index: int
     with _open(path_or_file, "w") as f:
         for k, result in enumerate(results):
             scan = None
-            if scan_iter is not None and not isinstance(result, dict):
+            if scan_iter is not None:  # one scan per result, a ready-made dict's too
                 try:
                     scan = next(scan_iter)
                 except StopIteration:
