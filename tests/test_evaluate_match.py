@@ -309,3 +309,16 @@ def test_single_beam_truths_and_zero_length_segments_do_not_break_the_metrics():
     dot = Segment(Line.from_params(2.0, 0.0, COV), np.array([2.0, -0.5]), np.array([2.0, -0.5]), np.array([5]))
     t = truth_metrics([dot], truths[:1])
     assert t.n_false == 0 and t.length_recovered == 0.0
+
+
+def test_an_exact_match_through_the_origin_with_opposite_normals_has_nees_zero():
+    # Both normals describe a line through the origin; with a zero (exact)
+    # covariance any round-off in re-expressing the truth would read as inf.
+    rng = np.random.default_rng(2)
+    for theta in rng.uniform(-np.pi, np.pi, 50):
+        line = Line(0.0, float(theta), np.zeros((2, 2)))
+        twin = Line(0.0, float(np.angle(np.exp(1j * (theta + np.pi)))), np.zeros((2, 2)))
+        d = line.direction
+        seg = Segment(line, -d, d, np.arange(10))
+        m = match_segments([seg], [Truth(twin, -d, d, np.arange(10))])
+        assert m.nees.tolist() == [0.0]
