@@ -43,11 +43,14 @@ COVARIANCE_ALPHA = 0.0027
 
 
 # -- simulated scenes -------------------------------------------------------------
-#: Scans per world: 90-260 walls and 100-600 segments a world, so that a rate
-#: 0.03 from its target does not pass or fail by the draw of the scans. At 8
-#: scans, EM in the laboratory and Split & Merge on the random polygons met
-#: the targets; at 24 (and on 40 scans of another seed) they did not.
-N_SCENE_SCANS = 24
+#: Scans per world: 90-260 walls and 100-600 segments a SICK world, so that a
+#: rate 0.03 from its target does not pass or fail by the draw of the scans.
+#: At 8 scans EM in the laboratory met the targets and at 24 it did not (at
+#: §8.1's 0.01 m convergence). A random polygon is a new world per scan (3 to
+#: 60 edges), so its rates vary far more from scan to scan: Split & Merge's FP
+#: rate was 0.085-0.135 over five seeds of 40 scans; 200 scans (2500 walls,
+#: 5000 segments) pin it to about 0.01.
+N_SCENE_SCANS = {"corridor": 24, "laboratory": 24, "office": 24, "random_polygons": 200}
 
 
 @functools.cache
@@ -61,7 +64,7 @@ def scenes(world: str) -> tuple[tuple[Scan, object], ...]:
     """
     from probseg.evaluate.datasets import simulated_frames
 
-    return tuple((f.scan, f.truth) for f in simulated_frames(world, N_SCENE_SCANS, seed=3))
+    return tuple((f.scan, f.truth) for f in simulated_frames(world, N_SCENE_SCANS[world], seed=3))
 
 
 def truth_rates(results, truths, covariance_alpha: float | None = COVARIANCE_ALPHA) -> tuple[float, float, int, int]:
@@ -133,6 +136,7 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
 KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
+    ("random_polygons", "split_merge-euclidean"),
     ("random_polygons", "ransac-euclidean"),
     ("random_polygons", "split_ransac-euclidean"),
     ("random_polygons", "hough_revote-euclidean"),
