@@ -117,6 +117,29 @@ def test_a_corner_and_a_gap_are_not_merged(rng):
     assert out.diagnostics["n_merged"] == 0
 
 
+def test_a_merge_asks_for_stronger_evidence_than_a_split():
+    # Two 2 m walls meeting at 3 m with a turn of 0.6 degrees (SICK noise):
+    # the junction test at 0.001 merges them nearly always, at the default
+    # merge_alpha of 0.05 rarely; a turn of 0.1 degrees is one wall to both.
+    def merges(half_turn_deg: float, criteria: SegmentCriteria) -> int:
+        rng = np.random.default_rng(1)
+        a = np.deg2rad(half_turn_deg)
+        corner = (3.0, 0.0)
+        walls = [((3.0 - 2.0 * np.sin(a), -2.0 * np.cos(a)), corner),
+                 (corner, (3.0 - 2.0 * np.sin(a), 2.0 * np.cos(a)))]
+        n = 0
+        for _ in range(50):
+            pts, ids = noisy_points(walls, rng)
+            out = merge_consistent(pts, [group(pts.indices[ids == 0]), group(pts.indices[ids == 1])], criteria)
+            n += out.diagnostics["n_merged"]
+        return n
+
+    assert SegmentCriteria().merge_alpha == 0.05
+    assert merges(0.3, SegmentCriteria()) <= 10
+    assert merges(0.3, SegmentCriteria(merge_alpha=0.001)) >= 40
+    assert merges(0.05, SegmentCriteria()) >= 48
+
+
 def test_postprocess_reports_the_new_stages_and_loses_nothing(rng):
     pts, ids = noisy_points(RECESS, rng)
     whole = pts.indices[ids >= 0]
@@ -291,7 +314,9 @@ def test_clean_five_point_groups_are_rarely_dropped(rng):
     assert dropped <= 4, dropped
 
 
-@pytest.mark.parametrize("kwargs", [{"end_gate": EuclideanGate(0.01)}, {"max_end_trim": -1}, {"max_end_trim": 1.5}])
+@pytest.mark.parametrize("kwargs", [{"end_gate": EuclideanGate(0.01)}, {"max_end_trim": -1}, {"max_end_trim": 1.5},
+                                    {"merge_alpha": 0.0}, {"merge_alpha": 1.0}, {"merge_alpha": "0.05"},
+                                    {"merge_alpha": True}])
 def test_end_criteria_validation(kwargs):
     with pytest.raises(ConfigError, match="SegmentCriteria"):
         SegmentCriteria(**kwargs)

@@ -136,7 +136,6 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
 KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
-    ("random_polygons", "split_merge-euclidean"),
     ("random_polygons", "ransac-euclidean"),
     ("random_polygons", "split_ransac-euclidean"),
     ("random_polygons", "hough_revote-euclidean"),
