@@ -172,10 +172,17 @@ def _vote_cells(xy: np.ndarray, grid: HoughGrid) -> np.ndarray:
     """
     n_rho, n_theta = grid.shape
     # Fractional bin position; rho exactly on the upper edge belongs to the last bin.
-    u = (xy[:, :1] * grid.cos[None, :] + xy[:, 1:] * grid.sin[None, :] - grid.rho_edges[0]) * (1.0 / grid.rho_step)
-    outside = (u < 0.0) | (u > n_rho)
-    b = np.minimum(u.astype(np.intp), n_rho - 1)
-    flat = b * n_theta + np.arange(n_theta)[None, :]
+    # (x cos + y sin - rho_min) / rho_step, in place in that order of operations.
+    u = xy[:, :1] * grid.cos[None, :]
+    u += xy[:, 1:] * grid.sin[None, :]
+    u -= grid.rho_edges[0]
+    u *= 1.0 / grid.rho_step
+    outside = u < 0.0
+    outside |= u > n_rho
+    flat = u.astype(np.intp)
+    np.minimum(flat, n_rho - 1, out=flat)
+    flat *= n_theta
+    flat += np.arange(n_theta)[None, :]
     flat[outside] = -1
     return flat
 
