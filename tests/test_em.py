@@ -336,3 +336,32 @@ def test_the_fast_exp_gives_numpys_values_bit_for_bit():
     np.testing.assert_array_equal(y, np.exp(x))
     z = np.array([-1.0, 0.0, 2.0])  # nothing below the fast range
     np.testing.assert_array_equal(_exp_in_place(z.copy()), np.exp(z))
+
+
+def test_the_phantom_mean_test_keeps_its_count_of_points_on_larger_scans():
+    # §8.1's 0.04 was set for 361 beams (about 14 unexplained points). On a
+    # 1081-beam scan the default stops below 0.04 * 361 / N; the thesis's
+    # rule (ep_mean_points=None) stops earlier, at a model that leaves more
+    # points to the phantom.
+    from probseg.evaluate.datasets import simulated_frames
+
+    with pytest.raises(ConfigError, match="ep_mean_points"):
+        EM(ep_mean_points=0)
+    with pytest.raises(ConfigError, match="ep_mean_points"):
+        EM(ep_mean_points=True)
+    earlier = 0
+    for frame in simulated_frames("hokuyo:corridor", 6, seed=3):
+        pts = ScanPoints.from_scan(frame.scan)
+        limit = 0.04 * 361 / len(pts)
+        d = EM().groups(pts, rng=np.random.default_rng(0)).diagnostics
+        if d["stopped_by"] == "phantom_mean":
+            assert d["ep_mean"][-1] < limit
+        t = EM(ep_mean_points=None).groups(pts, rng=np.random.default_rng(0)).diagnostics
+        earlier += t["stopped_by"] == "phantom_mean" and t["ep_mean"][-1] >= limit
+    assert earlier >= 1
+    # A 361-beam scan is judged as before.
+    pts, _ = scan_points(ROOM, np.random.default_rng(0))
+    assert len(pts) <= 361
+    a = EM().groups(pts, rng=1).diagnostics
+    b = EM(ep_mean_points=None).groups(pts, rng=1).diagnostics
+    assert a["stopped_by"] == b["stopped_by"] and a["ep_mean"] == b["ep_mean"]

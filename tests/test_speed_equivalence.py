@@ -27,8 +27,9 @@ change results on purpose; they are switched off here
 assign_corners=False, drop_duplicates=False)``), and so is RANSAC's
 default pair window (``pair_window=None``, the thesis's draw, which was the
 default then), and EM's convergence threshold (``conv_diff=0.01``, §8.1,
-the default then), so the references still check that everything else
-gives what it gave before.
+the default then) and unscaled phantom-mean test (``ep_mean_points=None``),
+so the references still check that everything else gives what it gave
+before.
 """
 
 from __future__ import annotations
@@ -46,11 +47,11 @@ from probseg.postprocess import SegmentCriteria
 
 #: The pipeline as it was when the references were made: without the
 #: consistency stages, RANSAC drawing its pairs from all points, and EM
-#: converging at 0.01 m.
+#: converging at 0.01 m with the thesis's phantom-mean test.
 REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
                                      drop_duplicates=False)
 REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None},
-                    "em": {"conv_diff": 0.01}}
+                    "em": {"conv_diff": 0.01, "ep_mean_points": None}}
 
 DATA = Path(__file__).resolve().parent / "data"
 SIM_REFERENCE = DATA / "speed_reference.npz"
