@@ -17,7 +17,7 @@ from probseg.io import (
     read_carmen,
     write_carmen,
 )
-from probseg.scan import BeamStatus, Scan
+from probseg.scan import SICK_LMS200, BeamStatus, Scan
 
 DEG = math.pi / 180
 
@@ -630,3 +630,15 @@ def test_writer_refuses_a_valid_beam_that_cannot_read_back_valid(tmp_path):
     inconsistent = scan.replace(range_min=0.5)  # replace() does not reclassify
     with pytest.raises(InvalidInputError, match=r"scan 0, beam 0: valid range 0.3 would read back as BELOW_MIN"):
         write_carmen(tmp_path / "x.log", [inconsistent])
+
+
+def test_an_interval_clash_names_where_each_end_came_from(tmp_path):
+    # The file declares range_min 0.1; the caller asks for range_max 0.05.
+    scan = Scan.from_ranges(np.full(181, 3.0), angle_min=-np.pi / 2, angle_increment=np.pi / 180,
+                            sensor=SICK_LMS200, range_min=0.1, range_max=8.0, pose=np.zeros(3),
+                            odom_pose=np.zeros(3))
+    path = tmp_path / "clash.log"
+    write_carmen(path, [scan])
+    with pytest.raises(ParseError, match=r"clash.log:\d+: range_min 0.1 \(the file's '# probseg:' declaration\) "
+                                         r"is not below range_max 0.05 \(the reader's option\)"):
+        list(read_carmen(path, range_max=0.05))

@@ -481,7 +481,21 @@ def _range_interval(
         high, high_source = sentinel, "sentinel"
     else:
         high, high_source = math.inf, "none"
+    if not low < high:
+        # Name where each end came from: a declaration in the file can meet an option of the caller.
+        raise _LineError(f"range_min {low!r} ({_SOURCE_WORDS[low_source]}) is not below "
+                         f"range_max {high!r} ({_SOURCE_WORDS[high_source]})")
     return low, low_source, high, high_source
+
+
+_SOURCE_WORDS = {
+    "user": "the reader's option",
+    "declared": "the file's '# probseg:' declaration",
+    "default": "the default",
+    "maximum_range": "the message's maximum_range",
+    "sentinel": "the log's sentinel",
+    "none": "no limit",
+}
 
 
 def _ranges_only(tokens: list[str]) -> np.ndarray:
