@@ -557,7 +557,6 @@ def _line_information_cov(xy: np.ndarray, cov: np.ndarray, w: np.ndarray, rho: f
 _REFINE_CONV_DIFF = 0.01
 
 
-
 @dataclass(frozen=True)
 class EM:
     """EM segmenter (thesis §5.5, §7.5; defaults §8.1 and §7.5).

@@ -310,9 +310,23 @@ def _longest_run(found: np.ndarray, beams: np.ndarray, max_gap: int) -> np.ndarr
     return found[edges[k]:edges[k + 1]]
 
 
+def _hypothesis_line(r: float, t: float, c: np.ndarray, refitted: bool) -> Line:
+    """A group's line hypothesis: a TLS refit as it is, anything else through ``Line.from_params``.
+
+    A TLS line is normalised and its covariance symmetric PSD: what
+    from_params would check and normalise (about 15 µs) holds already. The
+    covariance is copied, since refits shared between cells (Hough by
+    neighbourship) hand out one array.
+    """
+    if refitted and r > 0.0 and -math.pi < t <= math.pi and c[0, 0] >= 0.0 and c[1, 1] >= 0.0 \
+            and c[0, 1] == c[1, 0] and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] >= 0.0:
+        return Line(r, t, c.copy())
+    return Line.from_params(r, t, c)
+
+
 def _extract(points: ScanPoints, candidates: np.ndarray, voters: np.ndarray, grid: HoughGrid,
              cell: tuple[int, int], gate: Gate, refits: int, max_gap: int,
-             trusted: bool = False, memo: dict | None = None) -> tuple[np.ndarray, Line]:
+             trusted: bool = False) -> tuple[np.ndarray, Line]:
     """The points of one accumulator maximum, and the group's line hypothesis.
 
     Without refits: the candidates the gate accepts for the cell's line, with
@@ -325,10 +339,6 @@ def _extract(points: ScanPoints, candidates: np.ndarray, voters: np.ndarray, gri
     single points where it crosses other walls, and their long lever arm
     would tilt the fit. The group is still every point the gate accepts.
     ``trusted``: ``points`` passed :func:`probseg.fitting._trusted_points`.
-    ``memo``: the refit and gated set of each fitted point set, for callers
-    whose ``candidates`` and ``gate`` stay the same over several calls (Hough
-    by neighbourship: about a third of its refits repeat one already done);
-    both depend on nothing else, so a repeat gives the same result.
     """
     rho, theta = float(grid.rho_centres[cell[0]]), float(grid.thetas[cell[1]])
     cell_cov = grid.cell_covariance()
@@ -338,35 +348,21 @@ def _extract(points: ScanPoints, candidates: np.ndarray, voters: np.ndarray, gri
     found = voters
     r, t, c = rho, theta, cell_cov
     refitted_once = False
-    memo = {} if memo is None else memo
     for k in range(refits):
         fit = _longest_run(found, points.indices, max_gap)
-        key = fit.tobytes()
-        hit = memo.get(key)
-        if hit is None:
-            refitted = _refit(points.xy.take(fit, axis=0), points.cov.take(fit, axis=0), t, trusted)
-            new = None
-            if refitted is not None:
-                new = _close_points(points, candidates, refitted[0], refitted[1], gate, refitted[2])
-            memo[key] = (refitted, new)
-        else:
-            refitted, new = hit
+        refitted = _refit(points.xy.take(fit, axis=0), points.cov.take(fit, axis=0), t, trusted)
         if refitted is None:  # no direction in the data: keep the last line
             if k == 0:
                 found = _close_points(points, candidates, rho, theta, gate, cell_cov)
             break
         r, t, c = refitted
         refitted_once = True
+        new = _close_points(points, candidates, r, t, gate, c)
         if new.size < 2 or (new.size == found.size and bool((new == found).all())):
             found = new
             break
         found = new
-    if refitted_once and r > 0.0 and -math.pi < t <= math.pi and c[0, 0] >= 0.0 and c[1, 1] >= 0.0 \
-            and c[0, 1] == c[1, 0] and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] >= 0.0:
-        # A TLS line is normalised and its covariance symmetric PSD: what
-        # from_params would check and normalise (about 15 µs) holds already.
-        return found, Line(r, t, c.copy())  # a copy: a memo may hand the same one out twice
-    return found, Line.from_params(r, t, c)
+    return found, _hypothesis_line(r, t, c, refitted_once)
 
 
 def _close_points_many(points: ScanPoints, lines: list[tuple[float, float, np.ndarray]],
@@ -425,7 +421,7 @@ def _extract_many(points: ScanPoints, voters: list[np.ndarray], grid: HoughGrid,
     refitted_once = [False] * n_cells
     # Cells without refits (or with fewer than two voters) gate against their own line.
     at_cell = [c for c in range(n_cells) if refits <= 0 or voters[c].size < 2]
-    active = [c for c in range(n_cells) if not (refits <= 0 or voters[c].size < 2)]
+    active = sorted(set(range(n_cells)) - set(at_cell))
     current = {c: voters[c] for c in active}
     memo: dict[bytes, tuple[tuple[float, float, np.ndarray] | None, np.ndarray | None]] = {}
     for k in range(max(refits, 0)):
@@ -469,18 +465,7 @@ def _extract_many(points: ScanPoints, voters: list[np.ndarray], grid: HoughGrid,
         found[c] = members
         line_of[c] = cell_lines[c]
         refitted_once[c] = False
-    out = []
-    for c in range(n_cells):
-        r, t, cv = line_of[c]
-        if refitted_once[c] and r > 0.0 and -math.pi < t <= math.pi and cv[0, 0] >= 0.0 and cv[1, 1] >= 0.0 \
-                and cv[0, 1] == cv[1, 0] and cv[0, 0] * cv[1, 1] - cv[0, 1] * cv[1, 0] >= 0.0:
-            line = Line(r, t, cv.copy())  # normalised and PSD already (see _extract)
-        elif refitted_once[c]:
-            line = Line.from_params(r, t, cv)
-        else:
-            line = Line.from_thesis(r, t, cv)
-        out.append((found[c], line))
-    return out
+    return [(found[c], _hypothesis_line(*line_of[c], refitted_once[c])) for c in range(n_cells)]
 
 
 def _one_spot(xy: np.ndarray) -> bool:
