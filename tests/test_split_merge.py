@@ -390,3 +390,90 @@ def test_level_by_level_split_equals_the_stack(gate):
         a, b = np.array([0, 10]), np.array([len(points) - 1, 40])
         np.testing.assert_array_equal(sm._split_levels(cache, gate, a[:1], b[:1]), sm._split_each(cache, gate, a[:1], b[:1]))
         np.testing.assert_array_equal(sm._split_levels(cache, gate, a[1:], b[1:]), sm._split_each(cache, gate, a[1:], b[1:]))
+
+
+def _compiled_cases():
+    """Scans for the compiled-versus-numpy comparisons: simulated worlds and degenerate rings."""
+    from probseg.evaluate.datasets import simulated_frames
+
+    scans = [ScanPoints.from_scan(f.scan) for w in ("corridor", "office", "random_polygons", "hokuyo:corridor")
+             for f in simulated_frames(w, 2, seed=7)]
+    phi = np.deg2rad(np.arange(0.0, 361.0, 1.0))
+    r = 3.0 / np.maximum(np.abs(np.cos(phi)), np.abs(np.sin(phi)))
+    scans.append(ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r)))  # coincident chord ends
+    r2 = np.repeat(r[:120], 3)  # each point three times
+    phi2 = np.repeat(phi[:120], 3)
+    scans.append(ScanPoints.from_polar(r2, phi2, SICK_LMS200.polar_covariances(r2)))
+    return scans
+
+
+COMPILED_GATES = [EuclideanGate(0.08), EuclideanGate(0.02, per_metre=0.01), MahalanobisGate(),
+                  MahalanobisGate(alpha=0.01, model_sigma=0.01), MahalanobisGate(familywise=False)]
+
+
+@pytest.mark.parametrize("gate", COMPILED_GATES)
+def test_compiled_split_and_merge_equal_the_numpy_paths(gate, monkeypatch):
+    """The numba kernels find exactly the numpy paths' vertices, split by split and for the whole loop."""
+    from probseg.segmenters import _split_merge_compiled as compiled
+    from probseg.segmenters import split_merge as sm
+
+    assert compiled.available() is not None, "numba is a dependency; the kernels must load"
+    cases = _compiled_cases()
+    loops = []
+    for points in cases:
+        cache = sm._Cache(points, gate.needs_variance)
+        n = len(points)
+        a, b = np.array([0, 10, 5]), np.array([n - 1, 40, 6])
+        numpy_split = sm._split_levels if isinstance(gate, MahalanobisGate) else sm._split_each
+        fast = sm._split_compiled(cache, gate, a, b)
+        assert fast is not None
+        np.testing.assert_array_equal(fast, numpy_split(cache, gate, a, b))
+        vertices = sm._split_polyline(cache, gate, n)
+        fast_merge = sm._merge_mne(cache, vertices)
+        with monkeypatch.context() as m:
+            m.setattr(compiled, "available", lambda: None)
+            slow_merge = sm._merge_mne(sm._Cache(points, gate.needs_variance), vertices)
+        np.testing.assert_array_equal(fast_merge[0], slow_merge[0])
+        assert fast_merge[1] == slow_merge[1]
+        loops.append(SplitMerge().polyline(points, gate))
+    monkeypatch.setattr(compiled, "available", lambda: None)
+    for points, (V, info) in zip(cases, loops):
+        V_numpy, info_numpy = SplitMerge().polyline(points, gate)
+        np.testing.assert_array_equal(V, V_numpy)
+        assert info == info_numpy
+
+
+def test_compiled_split_defers_what_it_cannot_judge(monkeypatch):
+    """Zero variances (exact points, no model sigma) and other gates take the numpy path."""
+    from dataclasses import dataclass
+
+    from probseg.segmenters import _split_merge_compiled as compiled
+    from probseg.segmenters import split_merge as sm
+
+    phi = np.deg2rad(np.arange(0.0, 90.0, 1.0))
+    r = 3.0 / np.maximum(np.abs(np.cos(phi)), np.abs(np.sin(phi)))
+    exact = ScanPoints.from_polar(r, phi, np.zeros((r.size, 2, 2)))
+    gate = MahalanobisGate(model_sigma=0.0)
+    cache = sm._Cache(exact, True)
+    a, b = np.array([0]), np.array([r.size - 1])
+    assert sm._split_compiled(cache, gate, a, b) is None
+    V, _ = SplitMerge().polyline(exact, gate)
+    monkeypatch.setattr(compiled, "available", lambda: None)
+    np.testing.assert_array_equal(V, SplitMerge().polyline(exact, gate)[0])
+    monkeypatch.undo()
+
+    @dataclass(frozen=True)
+    class LoudGate(EuclideanGate):
+        pass
+
+    assert sm._split_compiled(cache, LoudGate(0.08), a, b) is None
+
+
+def test_compiled_split_limits_equal_the_family_threshold():
+    from probseg.segmenters import split_merge as sm
+
+    for alpha, familywise in ((0.05, True), (0.001, True), (0.05, False)):
+        table = sm._joint_limits(alpha, familywise, 1100)
+        gate = MahalanobisGate(alpha=alpha, familywise=familywise)
+        for L in (1, 2, 3, 17, 359, 1079, 1100):
+            assert table[L] == sm._joint_threshold(gate, L)

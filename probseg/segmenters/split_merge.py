@@ -28,9 +28,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import ConfigError, InvalidInputError
-from ..gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly
+from ..gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, sidak_alpha
 from ..gaussian import ScanPoints
 from ..geometry import angle_difference
+from . import _split_merge_compiled as _compiled
 from .base import Grouping, PointGroup
 
 __all__ = ["SplitMerge", "split_polyline", "split_intervals", "merge_mne", "merge_angle", "maximum_normalized_error"]
@@ -173,16 +174,67 @@ def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> n
 
 
 def _split(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray:
-    """Split intervals: level by level for a MahalanobisGate, one by one otherwise.
+    """Split intervals: compiled for the built-in gates, else level by level or one by one.
 
-    Measured on 40 csail scans: level by level cuts a Mahalanobis Split &
-    Merge from 3.9 to 3.0 ms per scan (its many variance computations batch
-    well), but slows a Euclidean one from 1.4 to 2.1 ms (the merge loop
-    re-splits a few intervals at a time, where per-level overhead dominates).
+    The compiled kernels (:mod:`._split_merge_compiled`) find the same
+    vertices as the numpy paths below. Of those, measured on 40 csail scans:
+    level by level cuts a Mahalanobis Split & Merge from 3.9 to 3.0 ms per
+    scan (its many variance computations batch well), but slows a Euclidean
+    one from 1.4 to 2.1 ms (the merge loop re-splits a few intervals at a
+    time, where per-level overhead dominates).
     """
+    fast = _split_compiled(P, gate, first, last)
+    if fast is not None:
+        return fast
     if isinstance(gate, MahalanobisGate):
         return _split_levels(P, gate, first, last)
     return _split_each(P, gate, first, last)
+
+
+def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray | None:
+    """The compiled split for exactly the built-in gates; None to take a numpy path.
+
+    None also when the kernel met a value it cannot judge (a NaN residual, a
+    non-positive variance): the numpy path then raises the error that names it.
+    """
+    k = _compiled.available()
+    if k is None or not first.size:
+        return None
+    a = np.ascontiguousarray(first, dtype=np.intp)
+    b = np.ascontiguousarray(last, dtype=np.intp)
+    if type(gate) is EuclideanGate:
+        found, status = k["split_euclidean"](P.x, P.y, P.ranges, a, b, float(gate.threshold),
+                                             float(gate.per_metre), _COINCIDENT)
+    elif type(gate) is MahalanobisGate:
+        limits = _joint_limits(float(gate.alpha), bool(gate.familywise), int(P.x.size))
+        found, status = k["split_mahalanobis"](P.x, P.y, P.cxx, P.cxy, P.cyy, a, b,
+                                               float(gate.model_sigma) ** 2, limits, _COINCIDENT)
+    else:
+        return None
+    return found if status == _compiled.OK else None
+
+
+_LIMIT_TABLES: dict[tuple[float, bool], np.ndarray] = {}
+
+
+def _joint_limits(alpha: float, familywise: bool, n: int) -> np.ndarray:
+    """``_joint_threshold`` for every interval of ``L = 1 .. >= n`` interior points (entry ``L``).
+
+    Kept per gate level and grown by doubling, like
+    :func:`probseg.gating.chi2_thresholds`; entry 0 is unused.
+    """
+    table = _LIMIT_TABLES.get((alpha, familywise))
+    if table is None or table.size <= n:
+        from scipy.stats import chi2
+
+        size = max(64, 1 << int(n).bit_length())
+        # The per-test levels one by one, as _family_threshold computes them,
+        # so that the table holds exactly the limits the numpy path applies.
+        levels = np.array([sidak_alpha(alpha, L) if familywise else alpha for L in range(1, size + 1)])
+        table = np.concatenate(([np.nan], chi2.ppf(1.0 - levels, 1)))
+        table.flags.writeable = False
+        _LIMIT_TABLES[(alpha, familywise)] = table
+    return table
 
 
 def _two_point_lines(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndarray,
@@ -446,6 +498,10 @@ def merge_mne(points: ScanPoints, vertices: Any) -> tuple[np.ndarray, list[tuple
 def _merge_mne(P: _Cache, vertices: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
     if vertices.size < 3:
         return vertices, []
+    k = _compiled.available()
+    if k is not None:
+        merged = k["merge_mne"](P.x, P.y, np.ascontiguousarray(vertices, dtype=np.intp))
+        return _with_merged(vertices, merged.tolist())
     V = vertices.tolist()
     s_mne = _mne_cached(P, V[:-1], V[1:])
     d_mne = _mne_cached(P, V[:-2], V[2:])
