@@ -264,3 +264,67 @@ def test_points_beyond_r_max_are_reported():
         d = segmenter.groups(pts).diagnostics
         assert d["points_beyond_r_max"] == 0
         assert d["accumulator"].shape[0] * segmenter.rho_step >= 2 * 12.0
+
+
+def _revote_cases():
+    """Scans for the compiled-versus-numpy comparison: simulated worlds, a duplicated and a coincident scan."""
+    from probseg.evaluate.datasets import simulated_frames
+
+    scans = [ScanPoints.from_scan(f.scan) for w in ("corridor", "office", "random_polygons", "hokuyo:corridor")
+             for f in simulated_frames(w, 2, seed=11)]
+    phi = np.deg2rad(np.arange(0.0, 180.0, 1.0))
+    r = np.repeat(3.0 / np.maximum(np.abs(np.cos(phi[:60])), np.abs(np.sin(phi[:60]))), 3)
+    scans.append(ScanPoints.from_polar(r, np.repeat(phi[:60], 3), SICK_LMS200.polar_covariances(r)))
+    r1 = np.full(12, 2.0)
+    scans.append(ScanPoints.from_polar(r1, np.zeros(12), SICK_LMS200.polar_covariances(r1)))  # all at one spot
+    return scans
+
+
+@pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(),
+                                  MahalanobisGate(alpha=0.01, model_sigma=0.01)])
+@pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)}])
+def test_compiled_revote_equals_the_numpy_loop(gate, params, monkeypatch):
+    """The numba revote loop gives the numpy loop's groups, lines (to 1e-12) and diagnostics."""
+    from probseg.segmenters import _hough_compiled
+
+    assert _hough_compiled.available() is not None, "numba is a dependency; the kernels must load"
+    seg = HoughRevote(**params)
+    cases = _revote_cases()
+    fast = [seg.groups(p, gate) for p in cases]
+    monkeypatch.setattr(_hough_compiled, "available", lambda: None)
+    for points, a in zip(cases, fast):
+        b = seg.groups(points, gate)
+        assert len(a.groups) == len(b.groups)
+        for ga, gb in zip(a.groups, b.groups):
+            np.testing.assert_array_equal(ga.indices, gb.indices)
+            np.testing.assert_allclose([ga.line.rho, ga.line.theta], [gb.line.rho, gb.line.theta], rtol=1e-12,
+                                       atol=1e-12)
+            np.testing.assert_allclose(ga.line.cov, gb.line.cov, rtol=1e-9, atol=1e-18)
+        for key in ("n_votes", "suppressed_maxima", "degenerate_groups", "n_unassigned"):
+            assert a.diagnostics[key] == b.diagnostics[key], key
+        for key in ("cells", "votes", "n_points"):
+            np.testing.assert_array_equal(a.diagnostics["maxima"][key], b.diagnostics["maxima"][key])
+        np.testing.assert_array_equal(a.diagnostics["accumulator"], b.diagnostics["accumulator"])
+
+
+def test_compiled_revote_takes_the_numpy_loop_for_other_gates_and_unjudged_values(monkeypatch):
+    from dataclasses import dataclass
+
+    from probseg.segmenters import _hough_compiled
+
+    @dataclass(frozen=True)
+    class OwnGate(EuclideanGate):
+        pass
+
+    calls = []
+    real = _hough_compiled.available()
+    monkeypatch.setattr(_hough_compiled, "available", lambda: calls.append(1) or real)
+    points, _ = scan_points(ROOM, np.random.default_rng(1))
+    seg = HoughRevote()
+    assert seg._revote_compiled(points, OwnGate(0.05), True, *seg._vote(points)[:3]) is None
+    assert seg._revote_compiled(points, EuclideanGate(0.05), False, *seg._vote(points)[:3]) is None
+    # Exact points and no model sigma: zero variances, which only the numpy loop judges.
+    exact = ScanPoints.from_polar(points.polar[:, 0], points.polar[:, 1], np.zeros((len(points), 2, 2)))
+    grid, flat, acc, _ = seg._vote(exact)
+    assert seg._revote_compiled(exact, MahalanobisGate(), True, grid, flat, acc) is None
+    assert calls

@@ -11,63 +11,32 @@ degenerate scans, and the speed references compare whole pipelines).
 
 Only :class:`~probseg.gating.EuclideanGate` and
 :class:`~probseg.gating.MahalanobisGate` have kernels; any other gate takes
-the numpy path, which asks the gate itself. A kernel that meets a value it
-cannot judge (a NaN or infinite residual or variance, a negative variance)
-returns a status instead of a result, and the caller reruns the numpy path,
-which raises the error that names the problem.
-
-numba is imported and the kernels are compiled (or loaded from numba's
-on-disk cache) on first use, so ``import probseg`` does not pay for it.
+the numpy path, which asks the gate itself. Loading, switching off and the
+status codes: :mod:`probseg._compiled`.
 """
 
 from __future__ import annotations
 
 import functools
-import os
-import warnings
 from typing import Any, Callable
 
 import numpy as np
 
-from ..errors import ProbsegWarning
+from .. import _compiled
+from .._compiled import OK, UNJUDGED
 
-#: Status codes of the kernels.
-OK = 0
-UNJUDGED = 1  # a non-finite or negative value: rerun the numpy path for its error
-
-
-#: Set ``PROBSEG_COMPILED=0`` in the environment to run the numpy paths only
-#: (read once, at the first Split & Merge call of a process).
-ENV_SWITCH = "PROBSEG_COMPILED"
+__all__ = ["OK", "UNJUDGED", "available", "kernels"]
 
 
 def available() -> dict[str, Callable[..., Any]] | None:
-    """The kernels, or None when they are switched off or numba cannot be imported.
-
-    Without numba Split & Merge still runs, on its numpy paths, with the
-    same results; a :class:`~probseg.errors.ProbsegWarning` says so once.
-    """
-    return _load()
-
-
-@functools.lru_cache(maxsize=1)
-def _load() -> dict[str, Callable[..., Any]] | None:
-    if os.environ.get(ENV_SWITCH, "1").strip() == "0":
-        return None
-    try:
-        return kernels()
-    except ImportError as exc:  # pragma: no cover - numba is a dependency
-        warnings.warn(f"numba is not importable ({exc}); Split & Merge runs on its slower numpy paths",
-                      ProbsegWarning, stacklevel=3)
-        return None
+    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
+    return _compiled.load(kernels)
 
 
 @functools.lru_cache(maxsize=1)
 def kernels() -> dict[str, Callable[..., Any]]:
     """The compiled kernels, built once per process."""
-    import numba
-
-    njit = numba.njit(cache=True, nogil=True)
+    njit = _compiled.njit()
 
     @njit
     def split_euclidean(x, y, ranges, first, last, threshold, per_metre, coincident_tol):

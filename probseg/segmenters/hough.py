@@ -37,10 +37,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import ConfigError, FitError, ShapeError
-from ..fitting import _tls_trusted, _trusted_points, fit_line_tls
-from ..gating import EuclideanGate, Gate
+from ..fitting import _TLS_EPS, _tls_trusted, _trusted_points, fit_line_tls
+from ..gating import EuclideanGate, Gate, MahalanobisGate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
+from . import _hough_compiled
 from .base import Grouping, PointGroup
 
 __all__ = [
@@ -591,6 +592,14 @@ class HoughRevote(_HoughCommon):
         n_rho, n_theta = grid.shape
         n = len(points)
         diagnostics["accumulator"] = acc.reshape(n_rho, n_theta).copy()
+        fast = self._revote_compiled(points, gate, trusted, grid, flat, acc) if n else None
+        if fast is not None:
+            members, lines, cells, votes, n_votes, n_suppressed, n_degenerate = fast
+            diagnostics["maxima"] = _maxima_arrays(cells, votes, [m.size for m in members], grid)
+            diagnostics["n_votes"] = n_votes
+            diagnostics["suppressed_maxima"] = n_suppressed
+            diagnostics["degenerate_groups"] = n_degenerate
+            return _finish(points, members, lines, diagnostics)
         active = np.ones(n, dtype=bool)
         suppressed = np.zeros(acc.size, dtype=bool)
         members: list[np.ndarray] = []
@@ -638,6 +647,47 @@ class HoughRevote(_HoughCommon):
         diagnostics["suppressed_maxima"] = n_suppressed
         diagnostics["degenerate_groups"] = len(degenerate)
         return _finish(points, members, lines, diagnostics)
+
+
+    def _revote_compiled(self, points: ScanPoints, gate: Gate, trusted: bool, grid: HoughGrid,
+                         flat: np.ndarray, acc: np.ndarray) -> tuple[Any, ...] | None:
+        """The revote loop of :meth:`groups` compiled (:mod:`._hough_compiled`), or None.
+
+        None (take the numpy loop) for a gate other than the two built-in
+        ones, for points that did not pass the fits' input checks, and where
+        the kernel met a value it cannot judge; the numpy loop then raises
+        the error that names it.
+        """
+        k = _hough_compiled.available()
+        if k is None or not trusted:
+            return None
+        if type(gate) is EuclideanGate:
+            kind, threshold, per_metre, m2, limit = _hough_compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
+        elif type(gate) is MahalanobisGate:
+            kind, threshold, per_metre = _hough_compiled.MAHALANOBIS, 0.0, 0.0
+            m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(1))
+        else:
+            return None
+        n_theta = grid.shape[1]
+        cell_cov = grid.cell_covariance()
+        c4 = np.ascontiguousarray(points.cov.reshape(-1, 4))
+        x, y = np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1])
+        out = k["revote"](x, y, c4, np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.indices),
+                          np.ascontiguousarray(flat), acc.copy(), n_theta, grid.rho_centres, grid.thetas,
+                          float(cell_cov[0, 0]), float(cell_cov[1, 1]), int(self.min_points), int(self.refits),
+                          int(self.max_invalids + 1), kind, float(threshold), float(per_metre), m2, limit, _TLS_EPS)
+        status, members, bounds, params, refitted, cells, votes, n_groups, n_votes, n_suppressed, n_degenerate = out
+        if status != _hough_compiled.OK:
+            return None
+        b = bounds[:n_groups + 1].tolist()
+        groups = [members[lo:hi].copy() for lo, hi in zip(b[:-1], b[1:])]
+        lines = []
+        for g in range(n_groups):
+            r, t, p11, p12, p22 = params[g].tolist()
+            c = np.array([[p11, p12], [p12, p22]]) if refitted[g] else cell_cov
+            lines.append(_hypothesis_line(r, t, c, bool(refitted[g])))
+        cell_list = [(int(i), int(j)) for i, j in cells[:n_groups].tolist()]
+        return groups, lines, cell_list, votes[:n_groups].tolist(), int(n_votes), int(n_suppressed), int(n_degenerate)
 
 
 # --------------------------------------------------------------------------
