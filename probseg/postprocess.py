@@ -38,6 +38,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from . import _postprocess_compiled
 from .errors import ConfigError, FitError, ShapeError
 from .fitting import _tls_trusted, _trusted_points
 from .gating import EuclideanGate, Gate, MahalanobisGate, accept_jointly, chi2_thresholds
@@ -745,7 +746,17 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     floor = max(criteria.min_points, 4) if keep is None else int(keep)
     trimmed: list[int] = []
     active = [k for k, a in enumerate(arrays) if a.size > floor]
-    if active:
+    kernels = _postprocess_compiled.available() if active else None
+    if kernels is not None:
+        flat, bounds = _flatten(points, [arrays[k] for k in active])
+        lo, hi, at = kernels["trim"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)), flat, bounds, limit,
+                                     float(gate.model_sigma) ** 2, int(criteria.max_end_trim), floor, _ZERO_RESIDUAL)
+        trimmed = points.indices.take(flat.take(at)).tolist()
+        starts = bounds[:-1]
+        for g, k in enumerate(active):
+            if lo[g] != starts[g] or hi[g] != bounds[g + 1] - 1:
+                arrays[k] = arrays[k][lo[g] - starts[g]:hi[g] - starts[g] + 1]
+    elif active:
         # The sums of every group once; a trimmed end is subtracted from them,
         # so a later round costs no pass over the members.
         flat, bounds = _flatten(points, [arrays[k] for k in active])

@@ -1,0 +1,133 @@
+"""Compiled end test of postprocessing (numba).
+
+:func:`probseg.postprocess.trim_ends` drops a group's end members that do not
+lie on the line of the others, one end per group and round, with the group's
+moment sums downdated by each trimmed member. Every method runs it on every
+scan, two or three times over, and in numpy each round is some twenty small
+array calls. This kernel runs the same rounds for one group at a time (the
+groups are independent, so the result is the same): the same sums in the same
+order, the same leave-one-out statistic of
+:func:`probseg.postprocess._end_tests`, written out for one end.
+``tests/test_postprocess.py`` compares it with the numpy loop.
+
+Loading and switching off: :mod:`probseg._compiled`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import numpy as np
+
+from . import _compiled
+
+__all__ = ["available", "kernels"]
+
+
+def available() -> dict[str, Callable[..., Any]] | None:
+    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
+    return _compiled.load(kernels)
+
+
+@functools.lru_cache(maxsize=1)
+def kernels() -> dict[str, Callable[..., Any]]:
+    """The compiled kernels, built once per process."""
+    njit = _compiled.njit()
+
+    @njit
+    def end_d2(sums, qx, qy, s0, s1, s2, s3, m2, zero_residual):
+        # _end_tests for one end of one group: sums = (n, Σx, Σy, Σxx, Σxy,
+        # Σyy, ΣS00, Σ(S01 + S10), ΣS11) about the group's first member.
+        n, sx, sy, sxx_o, sxy_o, syy_o, c00, c01, c11 = (sums[0], sums[1], sums[2], sums[3], sums[4],
+                                                          sums[5], sums[6], sums[7], sums[8])
+        mx, my = sx / n, sy / n
+        sxx, sxy, syy = sxx_o - n * mx * mx, sxy_o - n * mx * my, syy_o - n * my * my
+        theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+        c, s = np.cos(theta), np.sin(theta)
+        v = (c00 * c * c + c01 * c * s + c11 * s * s) / n + m2
+        e0, e1 = qx - mx, qy - my
+        k = n / (n - 1.0)
+        cxx = sxx - k * (e0 * e0)
+        cxy = sxy - k * e0 * e1
+        cyy = syy - k * (e1 * e1)
+        th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
+        ce, se = np.cos(th), np.sin(th)
+        r0, r1 = e0 * k, e1 * k
+        d = r0 * ce + r1 * se
+        t = -r0 * se + r1 * ce
+        stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
+        own = s0 * ce * ce + (s1 + s2) * ce * se + s3 * se * se + m2
+        var = own + v * (1.0 / (n - 1.0) + t * t / stt)
+        if var > 0:
+            return d * d / var
+        return 0.0 if abs(d) <= zero_residual else np.inf
+
+    @njit
+    def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
+        # trim_ends' rounds for each group. Returns the kept range (lo, hi) of
+        # each group as positions into flat, and the positions trimmed.
+        G = bounds.size - 1
+        lo = np.empty(G, dtype=np.intp)
+        hi = np.empty(G, dtype=np.intp)
+        trimmed = np.empty(flat.size, dtype=np.intp)
+        n_trimmed = 0
+        sums = np.empty(9)
+        for g in range(G):
+            a, b = bounds[g], bounds[g + 1] - 1
+            lo[g], hi[g] = a, b
+            x0, y0 = xy[flat[a], 0], xy[flat[a], 1]
+            sums[:] = 0.0
+            # np.add.reduceat adds the rows in order, from the group's first.
+            for q in range(a, b + 1):
+                p = flat[q]
+                qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
+                sums[0] += 1.0
+                sums[1] += qx
+                sums[2] += qy
+                sums[3] += qx * qx
+                sums[4] += qx * qy
+                sums[5] += qy * qy
+                sums[6] += c4[p, 0]
+                sums[7] += c4[p, 1] + c4[p, 2]
+                sums[8] += c4[p, 3]
+            budget0 = budget1 = max_end_trim
+            while True:
+                pl, ph = flat[lo[g]], flat[hi[g]]
+                d_lo = end_d2(sums, xy[pl, 0] - x0, xy[pl, 1] - y0, c4[pl, 0], c4[pl, 1], c4[pl, 2], c4[pl, 3],
+                              m2, zero_residual)
+                d_hi = end_d2(sums, xy[ph, 0] - x0, xy[ph, 1] - y0, c4[ph, 0], c4[ph, 1], c4[ph, 2], c4[ph, 3],
+                              m2, zero_residual)
+                f_lo = d_lo > limit and budget0 > 0
+                f_hi = d_hi > limit and budget1 > 0
+                if not (f_lo or f_hi):
+                    break
+                # The worse failing end; a tie goes to the first, as argmax.
+                s_lo = d_lo if f_lo else -1.0
+                s_hi = d_hi if f_hi else -1.0
+                first = s_lo >= s_hi
+                at = lo[g] if first else hi[g]
+                p = flat[at]
+                qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
+                sums[0] -= 1.0
+                sums[1] -= qx
+                sums[2] -= qy
+                sums[3] -= qx * qx
+                sums[4] -= qx * qy
+                sums[5] -= qy * qy
+                sums[6] -= c4[p, 0]
+                sums[7] -= c4[p, 1] + c4[p, 2]
+                sums[8] -= c4[p, 3]
+                trimmed[n_trimmed] = at
+                n_trimmed += 1
+                if first:
+                    lo[g] += 1
+                    budget0 -= 1
+                else:
+                    hi[g] -= 1
+                    budget1 -= 1
+                if not (hi[g] - lo[g] + 1 > floor and (budget0 > 0 or budget1 > 0)):
+                    break
+        return lo, hi, trimmed[:n_trimmed]
+
+    return {"trim": trim}

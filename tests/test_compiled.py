@@ -1,0 +1,123 @@
+"""The compiled kernels (probseg._compiled) change no result.
+
+Each kernel module has its own comparison with the numpy path it mirrors
+(tests/test_split_merge.py, tests/test_hough.py, and trim_ends here). This
+file also runs whole pipelines with the kernels on and off: every method,
+both gates, every built-in world and the 1081-beam corridor, including the
+postprocessing stages beyond the thesis, which the speed references switch
+off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from probseg import _compiled
+from probseg.evaluate.datasets import simulated_frames
+from probseg.gaussian import ScanPoints
+from probseg.pipeline import segment
+from probseg.postprocess import SegmentCriteria, trim_ends
+from probseg.scan import SICK_LMS200
+
+METHODS = ("split_merge", "ransac", "split_ransac", "hough_revote", "hough_neighbour", "em")
+
+
+def _numpy_only(monkeypatch):
+    monkeypatch.setattr(_compiled, "load", lambda builder: None)
+
+
+def test_kernels_load():
+    from probseg import _postprocess_compiled
+    from probseg.segmenters import _hough_compiled, _split_merge_compiled
+
+    for module in (_postprocess_compiled, _hough_compiled, _split_merge_compiled):
+        assert module.available() is not None, f"{module.__name__}: numba is a dependency; the kernels must load"
+
+
+def test_switch_off_by_environment(monkeypatch):
+    from probseg import _postprocess_compiled
+
+    monkeypatch.setenv(_compiled.ENV_SWITCH, "0")
+    _compiled.load.cache_clear()
+    try:
+        assert _postprocess_compiled.available() is None
+    finally:
+        monkeypatch.delenv(_compiled.ENV_SWITCH)
+        _compiled.load.cache_clear()
+    assert _postprocess_compiled.available() is not None
+
+
+def _foreign_end_groups(rng, n_groups):
+    """Noisy wall pieces with 0-3 points of another wall at either end, as one scan."""
+    xs, ys, groups, start = [], [], [], 0
+    for g in range(n_groups):
+        m = int(rng.integers(4, 30))
+        t = np.linspace(0.0, 1.0 + 2.0 * rng.random(), m)
+        a = rng.uniform(-np.pi, np.pi)
+        base = rng.uniform(-6, 6, 2)
+        p = base + np.outer(t, (np.cos(a), np.sin(a))) + rng.normal(0.0, 0.01, (m, 2)) * rng.random()
+        for end in (0, 1):
+            k = int(rng.integers(0, 4))
+            if k:
+                turn = a + rng.uniform(0.3, 1.5)
+                anchor = p[-1] if end else p[0]
+                step = (1 if end else -1) * np.outer(np.arange(1, k + 1) * 0.05, (np.cos(turn), np.sin(turn)))
+                extra = anchor + step
+                p = np.vstack((p, extra)) if end else np.vstack((extra[::-1], p))
+        xs.append(p[:, 0])
+        ys.append(p[:, 1])
+        groups.append(np.arange(start, start + len(p)))
+        start += len(p)
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    r, phi = np.hypot(x, y), np.arctan2(y, x)
+    points = ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+    return points, groups
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_trim_ends_equals_the_numpy_loop(seed, monkeypatch):
+    rng = np.random.default_rng(seed)
+    points, groups = _foreign_end_groups(rng, 40)
+    # ScanPoints sorts by bearing; the groups name beam indices of that order.
+    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    groups = [g for g in groups if g.size]
+    for criteria, keep in ((SegmentCriteria(), None), (SegmentCriteria(max_end_trim=2), 4),
+                           (SegmentCriteria(min_points=8, max_end_trim=10), None)):
+        fast = trim_ends(points, groups, criteria, keep=keep)
+        with monkeypatch.context() as m:
+            _numpy_only(m)
+            slow = trim_ends(points, groups, criteria, keep=keep)
+        assert len(fast.items) == len(slow.items)
+        for a, b in zip(fast.items, slow.items):
+            np.testing.assert_array_equal(a, b)
+        assert fast.diagnostics["n_trimmed"] == slow.diagnostics["n_trimmed"]
+        np.testing.assert_array_equal(fast.diagnostics["trimmed_indices"], slow.diagnostics["trimmed_indices"])
+    assert slow.diagnostics["n_trimmed"] > 0  # the scenes do exercise the trim
+
+
+def _assert_same_results(a, b, label):
+    assert len(a.segments) == len(b.segments), label
+    for sa, sb in zip(a.segments, b.segments):
+        np.testing.assert_array_equal(sa.indices, sb.indices, err_msg=label)
+        np.testing.assert_allclose([sa.line.rho, sa.line.theta], [sb.line.rho, sb.line.theta], rtol=1e-11,
+                                   atol=1e-12, err_msg=label)
+        np.testing.assert_allclose(sa.line.cov, sb.line.cov, rtol=1e-8, atol=1e-20, err_msg=label)
+        np.testing.assert_allclose(np.r_[sa.start, sa.end], np.r_[sb.start, sb.end], rtol=1e-10, atol=1e-11,
+                                   err_msg=label)
+    pa, pb = a.diagnostics["postprocess"], b.diagnostics["postprocess"]
+    for stage, key in (("trim_ends", "n_trimmed"), ("split_inconsistent", "n_splits"),
+                       ("merge_consistent", "n_merged"), ("assign_corners", "n_corners")):
+        assert pa[stage][key] == pb[stage][key], f"{label}: {stage}.{key}"
+
+
+@pytest.mark.parametrize("gate", [None, "mahalanobis"])
+def test_pipelines_equal_with_and_without_the_kernels(gate, monkeypatch):
+    scans = [f.scan for w in ("corridor", "laboratory", "office", "random_polygons", "hokuyo:corridor")
+             for f in simulated_frames(w, 3, seed=21)]
+    fast = {(m, k): segment(s, m, gate=gate, rng=np.random.default_rng(k))
+            for m in METHODS for k, s in enumerate(scans)}
+    _numpy_only(monkeypatch)
+    for (m, k), result in fast.items():
+        _assert_same_results(result, segment(scans[k], m, gate=gate, rng=np.random.default_rng(k)),
+                             f"{m} {gate} scan {k}")
