@@ -8,7 +8,11 @@ array calls. This kernel runs the same rounds for one group at a time (the
 groups are independent, so the result is the same): the same sums in the same
 order, the same leave-one-out statistic of
 :func:`probseg.postprocess._end_tests`, written out for one end.
-``tests/test_postprocess.py`` compares it with the numpy loop.
+
+The consistency statistic of :func:`probseg.postprocess._residual_sums`
+(each group's residuals about its TLS line over their variances), which the
+end test, the split and the merge ask for a few times a scan, has a kernel
+too. ``tests/test_compiled.py`` compares both with the numpy code.
 
 Loading and switching off: :mod:`probseg._compiled`.
 """
@@ -130,4 +134,51 @@ def kernels() -> dict[str, Callable[..., Any]]:
                     break
         return lo, hi, trimmed[:n_trimmed]
 
-    return {"trim": trim}
+    @njit
+    def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
+        # _residual_sums: each group's sum of d^2 / (n^T S n + m2) about its
+        # TLS line (_tls_lines' formulas); 0 for an empty group, inf for a
+        # group without a line (its NaN residuals fail the variance test).
+        G = bounds.size - 1
+        T = np.zeros(G)
+        big = 0.0  # np.abs(P).max() over all groups' members, as _tls_lines takes it
+        for q in range(flat.size):
+            p = flat[q]
+            big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+        for g in range(G):
+            a, b = bounds[g], bounds[g + 1]
+            if b == a:
+                continue
+            n = float(b - a)
+            sx = sy = 0.0
+            for q in range(a, b):
+                sx += xy[flat[q], 0]
+                sy += xy[flat[q], 1]
+            mx, my = sx / n, sy / n
+            sxx = sxy = syy = 0.0
+            for q in range(a, b):
+                qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+                sxx += qx * qx
+                sxy += qx * qy
+                syy += qy * qy
+            theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+            c, s = np.cos(theta), np.sin(theta)
+            rho = mx * c + my * s
+            lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
+            tol = 64.0 * eps * big
+            if lam_max <= n * (tol * tol):
+                T[g] = np.inf
+                continue
+            total = 0.0
+            for q in range(a, b):
+                p = flat[q]
+                d = xy[p, 0] * c + xy[p, 1] * s - rho
+                var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s + m2
+                if var > 0:
+                    total += d * d / var
+                elif not abs(d) <= zero_residual:
+                    total += np.inf
+            T[g] = total
+        return T
+
+    return {"trim": trim, "residual_sums": residual_sums}

@@ -969,11 +969,18 @@ def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gat
     members lie on one line with the modelled noise, ``T`` is chi-square with
     ``n - 2`` degrees of freedom (two parameters were fitted; the TLS line is
     within a small fraction of σ of the EIF's, so the test is the same
-    whichever fit the chain uses). NaN for a group without a line.
+    whichever fit the chain uses). Inf for a group without a line (fewer
+    than two distinct points), 0 for an empty group.
     """
     sizes = np.diff(bounds)
     if flat.size == 0:
         return np.zeros(sizes.size)
+    kernels = _postprocess_compiled.available()
+    if kernels is not None:
+        return kernels["residual_sums"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+                                        np.ascontiguousarray(flat, dtype=np.intp),
+                                        np.ascontiguousarray(bounds, dtype=np.intp), float(gate.model_sigma) ** 2,
+                                        _ZERO_RESIDUAL, _EPS)
     rho, theta = _tls_lines(points, flat, bounds)
     gid = np.repeat(np.arange(sizes.size), sizes)
     c, s = np.cos(theta).take(gid), np.sin(theta).take(gid)

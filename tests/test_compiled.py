@@ -121,3 +121,23 @@ def test_pipelines_equal_with_and_without_the_kernels(gate, monkeypatch):
     for (m, k), result in fast.items():
         _assert_same_results(result, segment(scans[k], m, gate=gate, rng=np.random.default_rng(k)),
                              f"{m} {gate} scan {k}")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_residual_sums_equal_numpy(seed, monkeypatch):
+    from probseg.gating import MahalanobisGate
+    from probseg.postprocess import _flatten, _residual_sums
+
+    rng = np.random.default_rng(seed)
+    points, groups = _foreign_end_groups(rng, 30)
+    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    # An empty group, a single point and two coincident points among them.
+    groups += [np.empty(0, np.intp), groups[0][:1], np.repeat(groups[1][:1], 2)]
+    flat, bounds = _flatten(points, groups)
+    for gate in (MahalanobisGate(alpha=0.001, model_sigma=0.01), MahalanobisGate(model_sigma=0.0)):
+        fast = _residual_sums(points, flat, bounds, gate)
+        with monkeypatch.context() as m:
+            _numpy_only(m)
+            slow = _residual_sums(points, flat, bounds, gate)
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=0.0)
+        assert fast[-3] == 0.0 and fast[-2] == np.inf and fast[-1] == np.inf
