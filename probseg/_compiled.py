@@ -21,14 +21,15 @@ problem.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import warnings
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from .errors import ProbsegWarning
 
-__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "load"]
+__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "load", "numpy_paths"]
 
 #: The environment variable that switches the kernels off (``0``).
 ENV_SWITCH = "PROBSEG_COMPILED"
@@ -38,9 +39,32 @@ OK = 0
 UNJUDGED = 1
 
 
-@functools.lru_cache(maxsize=None)
+_forced_off = False
+
+
 def load(builder: Callable[[], dict[str, Callable[..., Any]]]) -> dict[str, Callable[..., Any]] | None:
     """The kernels ``builder`` makes, or None when they are switched off or numba cannot be imported."""
+    return None if _forced_off else _load(builder)
+
+
+@contextlib.contextmanager
+def numpy_paths() -> Iterator[None]:
+    """Run the numpy paths inside the block (not thread-safe): for baselines and comparisons.
+
+    ``benchmarks/segmenters.py --baseline`` times every configuration both
+    ways in one process.
+    """
+    global _forced_off
+    before = _forced_off
+    _forced_off = True
+    try:
+        yield
+    finally:
+        _forced_off = before
+
+
+@functools.lru_cache(maxsize=None)
+def _load(builder: Callable[[], dict[str, Callable[..., Any]]]) -> dict[str, Callable[..., Any]] | None:
     if os.environ.get(ENV_SWITCH, "1").strip() == "0":
         return None
     try:

@@ -24,7 +24,7 @@ METHODS = ("split_merge", "ransac", "split_ransac", "hough_revote", "hough_neigh
 
 
 def _numpy_only(monkeypatch):
-    monkeypatch.setattr(_compiled, "load", lambda builder: None)
+    monkeypatch.setattr(_compiled, "_forced_off", True)
 
 
 def test_kernels_load():
@@ -39,12 +39,15 @@ def test_switch_off_by_environment(monkeypatch):
     from probseg import _postprocess_compiled
 
     monkeypatch.setenv(_compiled.ENV_SWITCH, "0")
-    _compiled.load.cache_clear()
+    _compiled._load.cache_clear()
     try:
         assert _postprocess_compiled.available() is None
     finally:
         monkeypatch.delenv(_compiled.ENV_SWITCH)
-        _compiled.load.cache_clear()
+        _compiled._load.cache_clear()
+    assert _postprocess_compiled.available() is not None
+    with _compiled.numpy_paths():
+        assert _postprocess_compiled.available() is None
     assert _postprocess_compiled.available() is not None
 
 
