@@ -314,3 +314,46 @@ def test_range_relative_gates_match_reference(gate):
         expected = reference_ransac(points, gate, 40, 5, np.random.default_rng(seed))
         got = Ransac(pair_window=None).groups(points, gate, rng=seed)
         assert [g.indices.tolist() for g in got.groups] == [e.tolist() for e in expected]
+
+
+@pytest.mark.parametrize("method", ["ransac", "split_ransac"])
+@pytest.mark.parametrize("gate", [None, "mahalanobis", EuclideanGate(0.03, per_metre=0.01)])
+@pytest.mark.parametrize("params", [{}, {"pair_window": None, "batch_size": 1}])
+def test_compiled_draw_loop_equals_the_numpy_loop(method, gate, params):
+    """The numba loop gives the same groups and leaves one generator, used over a sequence, in the same state."""
+    from probseg import _compiled
+    from probseg.evaluate.datasets import simulated_frames
+    from probseg.pipeline import segment_many
+    from probseg.segmenters import _ransac_compiled
+
+    assert _ransac_compiled.available() is not None, "numba is a dependency; the kernels must load"
+    scans = [f.scan for w in ("office", "random_polygons", "hokuyo:corridor") for f in simulated_frames(w, 2, seed=4)]
+    rng_fast, rng_slow = np.random.default_rng(8), np.random.default_rng(8)
+    fast = list(segment_many(scans, method, gate=gate, rng=rng_fast, **params))
+    with _compiled.numpy_paths():
+        slow = list(segment_many(scans, method, gate=gate, rng=rng_slow, **params))
+    for a, b in zip(fast, slow):
+        assert a.diagnostics["segmenter"]["trials"] == b.diagnostics["segmenter"]["trials"]
+        assert a.diagnostics["segmenter"]["degenerate_pairs"] == b.diagnostics["segmenter"]["degenerate_pairs"]
+        assert len(a.segments) == len(b.segments)
+        for sa, sb in zip(a.segments, b.segments):
+            np.testing.assert_array_equal(sa.indices, sb.indices)
+            np.testing.assert_allclose(sa.line.cov, sb.line.cov, rtol=1e-9, atol=1e-20)
+    assert rng_fast.bit_generator.state == rng_slow.bit_generator.state
+
+
+@pytest.mark.parametrize("gate", [None, MahalanobisGate(alpha=0.05, model_sigma=0.01)])
+def test_compiled_draw_loop_gives_the_same_line_hypotheses(gate):
+    from probseg import _compiled
+    from probseg.evaluate.datasets import simulated_frames
+
+    points = ScanPoints.from_scan(simulated_frames("laboratory", 1, seed=2)[0].scan)
+    fast = Ransac().groups(points, gate, np.random.default_rng(3))
+    with _compiled.numpy_paths():
+        slow = Ransac().groups(points, gate, np.random.default_rng(3))
+    assert fast.diagnostics["stop"] == slow.diagnostics["stop"]
+    assert len(fast.groups) == len(slow.groups) > 3
+    for a, b in zip(fast.groups, slow.groups):
+        np.testing.assert_array_equal(a.indices, b.indices)
+        assert (a.line.rho, a.line.theta) == (b.line.rho, b.line.theta)
+        np.testing.assert_allclose(a.line.cov, b.line.cov, rtol=1e-12, atol=0.0)

@@ -29,6 +29,7 @@ from ..fitting import _trusted_points, _two_point_lines, fit_line_tls, two_point
 from ..gating import EuclideanGate, Gate, MahalanobisGate
 from ..gaussian import ScanPoints
 from ..geometry import Line
+from . import _ransac_compiled
 from .base import Grouping, PointGroup, as_generator
 from .split_merge import split_polyline
 
@@ -166,6 +167,10 @@ def _ransac(
     Returns the extracted groups (positions into ``points``, line
     hypothesis) in extraction order and why the loop stopped.
     """
+    fast = _ransac_compiled_run(points, subset, gate, max_failures, min_points, window, refit, stream,
+                                batch_size, counters)
+    if fast is not None:
+        return fast
     xs = np.ascontiguousarray(points.xy[subset, 0])
     ys = np.ascontiguousarray(points.xy[subset, 1])
     rs = np.ascontiguousarray(points.polar[subset, 0])
@@ -249,6 +254,50 @@ def _ransac(
         failures = 0
         batch = batch_size
     # unreachable
+
+
+def _ransac_compiled_run(
+    points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
+    window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters,
+) -> tuple[list[tuple[np.ndarray, Line]], str] | None:
+    """:func:`_ransac` compiled (:mod:`._ransac_compiled`), or None to run the numpy loop.
+
+    None without ``refit``'s kernel, for gates other than the two built-in
+    ones, for covariances that did not pass the fits' checks (Mahalanobis),
+    and where the kernel met a value it cannot judge: the generator and the
+    stream are then put back as they were, and the numpy loop raises the
+    error that names the value.
+    """
+    k = _ransac_compiled.available()
+    if k is None or refit or not subset.size:
+        return None
+    if type(gate) is EuclideanGate:
+        kind, threshold, per_metre, m2, limit = _ransac_compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
+    elif type(gate) is MahalanobisGate and _trusted_points(points.xy, points.cov):
+        kind, threshold, per_metre = _ransac_compiled.MAHALANOBIS, 0.0, 0.0
+        m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(1))
+    else:
+        return None
+    rng = stream.rng
+    state = rng.bit_generator.state
+    out = k["ransac"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+                      np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(subset, dtype=np.intp), rng,
+                      np.ascontiguousarray(stream.buf, dtype=np.float64), int(stream.pos), int(max_failures),
+                      int(min_points), -1 if window is None else int(window), int(batch_size), kind,
+                      float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps))
+    status, stop, members, bounds, params, n_groups, buf, pos, trials, degenerate = out
+    if status != _ransac_compiled.OK:
+        rng.bit_generator.state = state
+        return None
+    stream.buf, stream.pos = buf, int(pos)
+    counters.trials += int(trials)
+    counters.degenerate += int(degenerate)
+    b = bounds[:n_groups + 1].tolist()
+    found = []
+    for g in range(n_groups):
+        rho, theta, c00, c01, c11 = params[g].tolist()
+        found.append((members[b[g]:b[g + 1]].copy(), Line(rho, theta, np.array([[c00, c01], [c01, c11]]))))
+    return found, ("too_few_points" if stop == _ransac_compiled.TOO_FEW_POINTS else "max_failures")
 
 
 def _refit(
