@@ -181,4 +181,101 @@ def kernels() -> dict[str, Callable[..., Any]]:
             T[g] = total
         return T
 
-    return {"trim": trim, "residual_sums": residual_sums}
+    two_pi = 2.0 * np.pi
+
+    @njit
+    def tls_fits(xy, c4, flat, bounds, eps):
+        # _fit_many's TLS branch: each group's line with its first-order
+        # covariance, and whether the batched checks failed (that group is
+        # then fitted alone, which raises the single fit's error).
+        G = bounds.size - 1
+        rho_out = np.empty(G)
+        theta_out = np.empty(G)
+        C = np.empty((G, 2, 2))
+        bad = np.zeros(G, dtype=np.bool_)
+        big = 0.0
+        for q in range(flat.size):
+            p = flat[q]
+            big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+        for g in range(G):
+            a0, b0 = bounds[g], bounds[g + 1]
+            n = float(b0 - a0)
+            sx = sy = 0.0
+            for q in range(a0, b0):
+                sx += xy[flat[q], 0]
+                sy += xy[flat[q], 1]
+            mx, my = sx / n, sy / n
+            sxx = sxy = syy = 0.0
+            for q in range(a0, b0):
+                qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+                sxx += qx * qx
+                sxy += qx * qy
+                syy += qy * qy
+            a, bb = 2.0 * sxy, sxx - syy
+            spread = np.hypot(a, bb)
+            lam_max = 0.5 * (sxx + syy + spread)
+            tol = 64.0 * eps * big
+            is_bad = lam_max <= n * (tol * tol) or spread <= 1e-12 * lam_max
+            theta = 0.5 * np.arctan2(-a, -bb)
+            c, s = np.cos(theta), np.sin(theta)
+            rho = mx * c + my * s
+            if rho < 0.0:
+                rho, c, s = -rho, -c, -s
+                theta = theta + np.pi
+            cc, ss, csg = c * c, s * s, c * s
+            sum_u = uu = M11 = sua = sdb = suau = sdbu = sddc = 0.0
+            for q in range(a0, b0):
+                p = flat[q]
+                x, y = xy[p, 0], xy[p, 1]
+                d = x * c + y * s - rho
+                u = y * c - x * s
+                s00, s01, s10, s11 = c4[p, 0], c4[p, 1], c4[p, 2], c4[p, 3]
+                ak = s00 * cc + (s01 + s10) * csg + s11 * ss
+                bk = (s11 - s00) * csg + s01 * cc - s10 * ss
+                ck = s00 * ss - (s01 + s10) * csg + s11 * cc
+                ua, db = u * ak, d * bk
+                sum_u += u
+                uu += u * u
+                M11 += ak
+                sua += ua
+                sdb += db
+                suau += ua * u
+                sdbu += db * u
+                sddc += d * d * ck
+            sum_dd = 0.5 * (sxx + syy - spread)
+            A11, A12, A21, A22 = -n, sum_u, -sum_u, uu - sum_dd
+            M12 = sua + sdb
+            M22 = suau + 2.0 * sdbu + sddc
+            det = A11 * A22 - A12 * A21
+            if not abs(det) > 0:
+                is_bad = True
+                det = 1.0
+            i00, i01, i10, i11 = A22 / det, -A12 / det, -A21 / det, A11 / det
+            # Ai @ M @ Ai^T, then symmetrised.
+            t00 = i00 * M11 + i01 * M12
+            t01 = i00 * M12 + i01 * M22
+            t10 = i10 * M11 + i11 * M12
+            t11 = i10 * M12 + i11 * M22
+            p00 = t00 * i00 + t01 * i01
+            p01 = t00 * i10 + t01 * i11
+            p10 = t10 * i00 + t11 * i01
+            p11 = t10 * i10 + t11 * i11
+            C[g, 0, 0] = 0.5 * (p00 + p00)
+            C[g, 0, 1] = 0.5 * (p01 + p10)
+            C[g, 1, 0] = 0.5 * (p10 + p01)
+            C[g, 1, 1] = 0.5 * (p11 + p11)
+            # theta = pi - mod(pi - theta, 2 pi), numpy's floored mod.
+            x = np.pi - theta
+            r = np.fmod(x, two_pi)
+            if r != 0.0:
+                if r < 0.0:
+                    r += two_pi
+            else:
+                r = 0.0
+            theta = np.pi - r
+            if not (np.isfinite(rho) and np.isfinite(theta)):
+                is_bad = True
+            rho_out[g], theta_out[g], bad[g] = rho, theta, is_bad
+        return rho_out, theta_out, C, bad
+
+    return {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits}

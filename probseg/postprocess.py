@@ -349,6 +349,13 @@ def _fit_many(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, method: 
     b = bounds.tolist()
     if np.any(sizes < 2):
         return [_fit(points.xy[flat[lo:hi]], points.cov[flat[lo:hi]], method) for lo, hi in zip(b[:-1], b[1:])]
+    kernels = _postprocess_compiled.available() if method == "tls" else None
+    if kernels is not None:
+        rho_k, theta_k, C_k, bad_k = kernels["tls_fits"](
+            np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+            np.ascontiguousarray(flat, dtype=np.intp), np.ascontiguousarray(bounds, dtype=np.intp), _EPS)
+        return [_fit(points.xy[flat[lo:hi]], points.cov[flat[lo:hi]], method) if bad else Line(r, t, C)
+                for r, t, C, bad, lo, hi in zip(rho_k.tolist(), theta_k.tolist(), C_k, bad_k.tolist(), b[:-1], b[1:])]
     starts = bounds[:-1]
     gid = np.repeat(np.arange(k), sizes)
     # take() instead of fancy indexing throughout: the same rows, several times faster.

@@ -144,3 +144,31 @@ def test_compiled_residual_sums_equal_numpy(seed, monkeypatch):
             slow = _residual_sums(points, flat, bounds, gate)
         np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=0.0)
         assert fast[-3] == 0.0 and fast[-2] == np.inf and fast[-1] == np.inf
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_tls_fits_equal_numpy(seed, monkeypatch):
+    from probseg.errors import FitError
+    from probseg.postprocess import _fit_many, _flatten
+
+    rng = np.random.default_rng(seed)
+    points, groups = _foreign_end_groups(rng, 30)
+    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    groups = [g for g in groups if g.size >= 2]
+    flat, bounds = _flatten(points, groups)
+    fast = _fit_many(points, flat, bounds, "tls")
+    with monkeypatch.context() as m:
+        _numpy_only(m)
+        slow = _fit_many(points, flat, bounds, "tls")
+    for a, b in zip(fast, slow):
+        np.testing.assert_allclose([a.rho, a.theta], [b.rho, b.theta], rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(a.cov, b.cov, rtol=1e-9, atol=1e-22)
+    # A group whose points coincide is fitted alone and raises the single fit's error, both ways.
+    twice = np.repeat(groups[0][:1], 3)
+    flat2, bounds2 = _flatten(points, [groups[1], twice])
+    with pytest.raises(FitError):
+        _fit_many(points, flat2, bounds2, "tls")
+    with monkeypatch.context() as m:
+        _numpy_only(m)
+        with pytest.raises(FitError):
+            _fit_many(points, flat2, bounds2, "tls")
