@@ -328,3 +328,42 @@ def test_compiled_revote_takes_the_numpy_loop_for_other_gates_and_unjudged_value
     grid, flat, acc, _ = seg._vote(exact)
     assert seg._revote_compiled(exact, MahalanobisGate(), True, grid, flat, acc) is None
     assert calls
+
+
+@pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(alpha=0.01, model_sigma=0.01)])
+@pytest.mark.parametrize("params", [{}, {"refits": 0}, {"connectivity": 4, "refits": 1}])
+def test_compiled_neighbour_extraction_equals_the_numpy_one(gate, params):
+    """The numba extraction of every cluster maximum gives _extract_many's groups and lines (to 1e-12)."""
+    from probseg import _compiled
+
+    seg = HoughNeighbour(**params)
+    cases = _revote_cases()
+    fast = [seg.groups(p, gate) for p in cases]
+    with _compiled.numpy_paths():
+        slow = [seg.groups(p, gate) for p in cases]
+    for a, b in zip(fast, slow):
+        assert len(a.groups) == len(b.groups)
+        for ga, gb in zip(a.groups, b.groups):
+            np.testing.assert_array_equal(ga.indices, gb.indices)
+            np.testing.assert_allclose([ga.line.rho, ga.line.theta], [gb.line.rho, gb.line.theta], rtol=1e-12,
+                                       atol=1e-12)
+            np.testing.assert_allclose(ga.line.cov, gb.line.cov, rtol=1e-9, atol=1e-18)
+        for key in ("discarded_candidates", "degenerate_groups", "n_unassigned", "n_clusters"):
+            assert a.diagnostics[key] == b.diagnostics[key], key
+        np.testing.assert_array_equal(a.diagnostics["maxima"]["n_points"], b.diagnostics["maxima"]["n_points"])
+
+
+def test_compiled_vote_equals_numpy_on_edges_and_beyond_r_max():
+    from probseg.segmenters import _hough_compiled
+    from probseg.segmenters.hough import _count, _vote_cells
+
+    grid = hough_grid(0.1, np.deg2rad(2.0), 8.1)
+    rng = np.random.default_rng(0)
+    xy = np.vstack((rng.uniform(-9, 9, (500, 2)), [[8.1, 0.0], [-8.1, 0.0], [0.0, 8.1], [0.05, 0.0], [0.0, 0.0]]))
+    flat, acc = _hough_compiled.available()["vote"](np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]),
+                                                    grid.cos, grid.sin, float(grid.rho_edges[0]),
+                                                    1.0 / grid.rho_step, grid.shape[0])
+    expected = _vote_cells(xy, grid)
+    np.testing.assert_array_equal(flat, expected)
+    np.testing.assert_array_equal(acc, _count(expected, grid.shape[0] * grid.shape[1]))
+    assert (flat < 0).any()

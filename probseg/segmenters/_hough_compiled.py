@@ -11,6 +11,9 @@ from numpy's matrix products, so lines agree to about 1e-15 relative;
 ``tests/test_hough.py`` compares the groups with the numpy path, and the speed
 references compare whole pipelines.
 
+Hough by Neighbourship's extraction (:func:`probseg.segmenters.hough._extract_many`)
+runs the same per-cell steps in a second kernel, with every point a candidate.
+
 Loading, switching off and the status codes: :mod:`probseg._compiled`.
 """
 
@@ -289,4 +292,109 @@ def kernels() -> dict[str, Callable[..., Any]]:
         return (OK, members, bounds, params, refitted_of, cells, votes, n_groups, n_votes, n_suppressed,
                 n_degenerate)
 
-    return {"revote": revote, "tls": tls}
+    @njit
+    def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, thetas, cell_l00, cell_l11,
+                      refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
+        # hough._extract_many (Hough by neighbourship): every cell's points
+        # with all points as candidates, each cell on its own; the numpy
+        # version batches the cells' refit rounds, with the same steps.
+        n = x.size
+        n_cells = cells.shape[0]
+        cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
+        cand = np.arange(n)
+        members = np.empty(n * max(n_cells, 1), dtype=np.intp)
+        bounds = np.zeros(n_cells + 1, dtype=np.intp)
+        params = np.empty((n_cells, 5))
+        refitted_of = np.zeros(n_cells, dtype=np.bool_)
+        found = np.empty(n, dtype=np.intp)
+        new = np.empty(n, dtype=np.intp)
+        fit = np.empty(n, dtype=np.intp)
+        n_members = 0
+        for cc in range(n_cells):
+            ci, cj = cells[cc, 0], cells[cc, 1]
+            target = ci * n_theta + cj
+            n_voters = 0
+            for i in range(n):
+                if flat[i, cj] == target:
+                    found[n_voters] = i
+                    n_voters += 1
+            rho0, theta0 = rho_centres[ci], thetas[cj]
+            r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
+            refitted_once = False
+            if refits <= 0 or n_voters < 2:
+                n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
+                                       cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
+                if n_found < 0:
+                    return UNJUDGED, members, bounds, params, refitted_of
+            else:
+                n_found = n_voters
+                for k in range(refits):
+                    start, length = longest_run(found, n_found, beams, max_gap)
+                    for q in range(length):
+                        fit[q] = found[start + q]
+                    if length < 2:
+                        ok = 0
+                    else:
+                        ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
+                    if ok < 0:
+                        return UNJUDGED, members, bounds, params, refitted_of
+                    if ok == 0:
+                        if k == 0:
+                            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
+                                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
+                                                   limit, found)
+                            if n_found < 0:
+                                return UNJUDGED, members, bounds, params, refitted_of
+                        break
+                    r, t, p11, p12, p22 = fr, ft, f11, f12, f22
+                    refitted_once = True
+                    n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, r, t, p11, p12, p22,
+                                         kind, threshold, per_metre, m2, limit, new)
+                    if n_new < 0:
+                        return UNJUDGED, members, bounds, params, refitted_of
+                    same = n_new == n_found
+                    if same:
+                        for q in range(n_new):
+                            if new[q] != found[q]:
+                                same = False
+                                break
+                    for q in range(n_new):
+                        found[q] = new[q]
+                    n_found = n_new
+                    if n_new < 2 or same:
+                        break
+            for q in range(n_found):
+                members[n_members + q] = found[q]
+            n_members += n_found
+            bounds[cc + 1] = n_members
+            params[cc, 0] = r
+            params[cc, 1] = t
+            params[cc, 2] = p11
+            params[cc, 3] = p12
+            params[cc, 4] = p22
+            refitted_of[cc] = refitted_once
+        return OK, members[:n_members].copy(), bounds, params, refitted_of
+
+    @njit
+    def vote(x, y, cos, sin, rho_min, inv_step, n_rho):
+        # hough._vote_cells and _count in one pass: each (point, theta)
+        # vote's flat cell (-1 outside the rho range) and the cell counts.
+        n, n_theta = x.size, cos.size
+        flat = np.empty((n, n_theta), dtype=np.intp)
+        counts = np.zeros(n_rho * n_theta, dtype=np.int64)
+        for i in range(n):
+            for j in range(n_theta):
+                u = x[i] * cos[j]
+                u += y[i] * sin[j]
+                u -= rho_min
+                u *= inv_step
+                if u < 0.0 or u > n_rho:
+                    flat[i, j] = -1
+                else:
+                    b = min(int(u), n_rho - 1)
+                    f = b * n_theta + j
+                    flat[i, j] = f
+                    counts[f] += 1
+        return flat, counts
+
+    return {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote}

@@ -261,8 +261,13 @@ class _HoughCommon:
         grid = hough_grid(self.rho_step, self.theta_step, _accumulator_r_max(self.r_max, points))
         n_rho, n_theta = grid.shape
         diagnostics = _empty_diagnostics(grid)
-        flat = _vote_cells(points.xy, grid) if len(points) else np.zeros((0, n_theta), dtype=np.intp)
-        acc = _count(flat, n_rho * n_theta)
+        k = _hough_compiled.available()
+        if k is not None and len(points):
+            flat, acc = k["vote"](np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1]),
+                                  grid.cos, grid.sin, float(grid.rho_edges[0]), 1.0 / grid.rho_step, n_rho)
+        else:
+            flat = _vote_cells(points.xy, grid) if len(points) else np.zeros((0, n_theta), dtype=np.intp)
+            acc = _count(flat, n_rho * n_theta)
         diagnostics["points_beyond_r_max"] = int(np.count_nonzero(np.any(flat < 0, axis=1)))
         return grid, flat, acc, diagnostics
 
@@ -659,35 +664,48 @@ class HoughRevote(_HoughCommon):
         the error that names it.
         """
         k = _hough_compiled.available()
-        if k is None or not trusted:
+        kernel_gate = _kernel_gate(gate)
+        if k is None or not trusted or kernel_gate is None:
             return None
-        if type(gate) is EuclideanGate:
-            kind, threshold, per_metre, m2, limit = _hough_compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
-        elif type(gate) is MahalanobisGate:
-            kind, threshold, per_metre = _hough_compiled.MAHALANOBIS, 0.0, 0.0
-            m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(1))
-        else:
-            return None
-        n_theta = grid.shape[1]
         cell_cov = grid.cell_covariance()
-        c4 = np.ascontiguousarray(points.cov.reshape(-1, 4))
-        x, y = np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1])
-        out = k["revote"](x, y, c4, np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.indices),
-                          np.ascontiguousarray(flat), acc.copy(), n_theta, grid.rho_centres, grid.thetas,
-                          float(cell_cov[0, 0]), float(cell_cov[1, 1]), int(self.min_points), int(self.refits),
-                          int(self.max_invalids + 1), kind, float(threshold), float(per_metre), m2, limit, _TLS_EPS)
+        out = k["revote"](*_kernel_points(points), np.ascontiguousarray(flat), acc.copy(), grid.shape[1],
+                          grid.rho_centres, grid.thetas, float(cell_cov[0, 0]), float(cell_cov[1, 1]),
+                          int(self.min_points), int(self.refits), int(self.max_invalids + 1), *kernel_gate, _TLS_EPS)
         status, members, bounds, params, refitted, cells, votes, n_groups, n_votes, n_suppressed, n_degenerate = out
         if status != _hough_compiled.OK:
             return None
-        b = bounds[:n_groups + 1].tolist()
-        groups = [members[lo:hi].copy() for lo, hi in zip(b[:-1], b[1:])]
-        lines = []
-        for g in range(n_groups):
-            r, t, p11, p12, p22 = params[g].tolist()
-            c = np.array([[p11, p12], [p12, p22]]) if refitted[g] else cell_cov
-            lines.append(_hypothesis_line(r, t, c, bool(refitted[g])))
+        groups, lines = _kernel_groups(members, bounds, params, refitted, n_groups, cell_cov)
         cell_list = [(int(i), int(j)) for i, j in cells[:n_groups].tolist()]
         return groups, lines, cell_list, votes[:n_groups].tolist(), int(n_votes), int(n_suppressed), int(n_degenerate)
+
+
+def _kernel_gate(gate: Gate) -> tuple[int, float, float, float, float] | None:
+    """``(kind, threshold, per_metre, model_sigma^2, chi2 limit)`` for the kernels; None for other gates."""
+    if type(gate) is EuclideanGate:
+        return _hough_compiled.EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
+    if type(gate) is MahalanobisGate:
+        return _hough_compiled.MAHALANOBIS, 0.0, 0.0, float(gate.model_sigma) ** 2, float(gate.threshold(1))
+    return None
+
+
+def _kernel_points(points: ScanPoints) -> tuple[np.ndarray, ...]:
+    """x, y, the (N, 4) covariances, ranges and beam indices, contiguous, as the kernels take them."""
+    return (np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1]),
+            np.ascontiguousarray(points.cov.reshape(-1, 4)), np.ascontiguousarray(points.polar[:, 0]),
+            np.ascontiguousarray(points.indices))
+
+
+def _kernel_groups(members: np.ndarray, bounds: np.ndarray, params: np.ndarray, refitted: np.ndarray,
+                   n_groups: int, cell_cov: np.ndarray) -> tuple[list[np.ndarray], list[Line]]:
+    """A kernel's point sets and their line hypotheses (:func:`_hypothesis_line`)."""
+    b = bounds[:n_groups + 1].tolist()
+    groups = [members[lo:hi].copy() for lo, hi in zip(b[:-1], b[1:])]
+    lines = []
+    for g in range(n_groups):
+        r, t, p11, p12, p22 = params[g].tolist()
+        c = np.array([[p11, p12], [p12, p22]]) if refitted[g] else cell_cov
+        lines.append(_hypothesis_line(r, t, c, bool(refitted[g])))
+    return groups, lines
 
 
 # --------------------------------------------------------------------------
@@ -803,6 +821,29 @@ class HoughNeighbour(_HoughCommon):
         if int(self.vote_threshold) != self.vote_threshold or self.vote_threshold < 1:
             raise ConfigError(f"vote_threshold must be a positive integer, got {self.vote_threshold!r}")
 
+    def _extract_cells(self, points: ScanPoints, gate: Gate, trusted: bool, grid: HoughGrid, flat: np.ndarray,
+                       cells: list[tuple[int, int]]) -> list[tuple[np.ndarray, Line]]:
+        """Every cluster maximum's points and line: compiled (:mod:`._hough_compiled`) or :func:`_extract_many`.
+
+        The numpy version runs for other gates, for points that did not pass
+        the fits' input checks, and where the kernel met a value it cannot
+        judge (it then raises the error that names it).
+        """
+        k = _hough_compiled.available()
+        kernel_gate = _kernel_gate(gate)
+        if k is not None and trusted and kernel_gate is not None and cells and len(points):
+            cell_cov = grid.cell_covariance()
+            status, members, bounds, params, refitted = k["extract_cells"](
+                *_kernel_points(points), np.ascontiguousarray(flat), grid.shape[1],
+                np.asarray(cells, dtype=np.intp).reshape(-1, 2), grid.rho_centres, grid.thetas,
+                float(cell_cov[0, 0]), float(cell_cov[1, 1]), int(self.refits), int(self.max_invalids + 1),
+                *kernel_gate, _TLS_EPS)
+            if status == _hough_compiled.OK:
+                return list(zip(*_kernel_groups(members, bounds, params, refitted, len(cells), cell_cov)))
+        n_theta = grid.shape[1]
+        voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]
+        return _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1, trusted)
+
     def groups(self, points: ScanPoints, gate: Gate | None = None, rng: Any = None) -> Grouping:
         """Group the points around the local maxima of one accumulator.
 
@@ -847,9 +888,7 @@ class HoughNeighbour(_HoughCommon):
         discarded = 0
         degenerate = 0
         n_found: list[int] = []
-        voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]
-        for found, line in _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1,
-                                         trusted):
+        for found, line in self._extract_cells(points, gate, trusted, grid, flat, cells):
             n_found.append(int(found.size))
             if found.size < self.min_points:
                 discarded += 1
