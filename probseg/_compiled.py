@@ -6,12 +6,12 @@ costs more than its arithmetic. Those loops have numba kernels next to the
 numpy code they mirror (``segmenters/_*_compiled.py``); this module loads
 them.
 
-numba is imported and a module's kernels are compiled (or loaded from
-numba's on-disk cache) on first use, so ``import probseg`` does not pay for
-it. Set ``PROBSEG_COMPILED=0`` in the environment to run the numpy paths only
-(read once, at the first use in a process). Without numba the numpy paths
-run, with the same results; a :class:`~probseg.errors.ProbsegWarning` says
-so once.
+A kernel module (and numba) is imported on first use, and numba compiles
+its kernels on their first call or loads them from its on-disk cache, so
+``import probseg`` does not pay for it. Set ``PROBSEG_COMPILED=0`` in the
+environment to run the numpy paths only (read once, at the first use in a
+process). Without numba the numpy paths run, with the same results; a
+:class:`~probseg.errors.ProbsegWarning` says so once.
 
 A kernel that meets a value it cannot judge (a NaN or infinite residual, a
 variance that is not positive) returns :data:`UNJUDGED` instead of a result,
@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import os
 import warnings
 from typing import Any, Callable, Iterator
 
 from .errors import ProbsegWarning
 
-__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "load", "numpy_paths"]
+__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "kernels", "numpy_paths"]
 
 #: The environment variable that switches the kernels off (``0``).
 ENV_SWITCH = "PROBSEG_COMPILED"
@@ -38,13 +39,32 @@ ENV_SWITCH = "PROBSEG_COMPILED"
 OK = 0
 UNJUDGED = 1
 
+#: Gate kinds the kernels implement.
+EUCLIDEAN = 0
+MAHALANOBIS = 1
+
+#: Why RANSAC's draw loop stopped.
+RANSAC_TOO_FEW_POINTS = 0
+RANSAC_MAX_FAILURES = 1
+
+#: The kernel modules, by the name callers ask for.
+_MODULES = {
+    "split_merge": "probseg.segmenters._split_merge_compiled",
+    "hough": "probseg.segmenters._hough_compiled",
+    "ransac": "probseg.segmenters._ransac_compiled",
+    "postprocess": "probseg._postprocess_compiled",
+}
 
 _forced_off = False
 
 
-def load(builder: Callable[[], dict[str, Callable[..., Any]]]) -> dict[str, Callable[..., Any]] | None:
-    """The kernels ``builder`` makes, or None when they are switched off or numba cannot be imported."""
-    return None if _forced_off else _load(builder)
+def kernels(name: str) -> dict[str, Callable[..., Any]] | None:
+    """The kernels of one module (``"split_merge"``, ``"hough"``, ``"ransac"``, ``"postprocess"``).
+
+    None when they are switched off (:data:`ENV_SWITCH`, :func:`numpy_paths`)
+    or numba cannot be imported; the caller then runs its numpy path.
+    """
+    return None if _forced_off else _load(name)
 
 
 @contextlib.contextmanager
@@ -64,19 +84,16 @@ def numpy_paths() -> Iterator[None]:
 
 
 @functools.lru_cache(maxsize=None)
-def _load(builder: Callable[[], dict[str, Callable[..., Any]]]) -> dict[str, Callable[..., Any]] | None:
+def _load(name: str) -> dict[str, Callable[..., Any]] | None:
     if os.environ.get(ENV_SWITCH, "1").strip() == "0":
         return None
     try:
-        return builder()
+        # The kernels are module-level functions, so that numba's on-disk
+        # cache finds them again in the next process (closures that call
+        # other kernels are compiled anew every time).
+        module = importlib.import_module(_MODULES[name])
     except ImportError as exc:  # pragma: no cover - numba is a dependency
         warnings.warn(f"numba is not importable ({exc}); probseg runs its slower numpy paths",
                       ProbsegWarning, stacklevel=3)
         return None
-
-
-def njit() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """numba's ``njit`` with probseg's options: cached on disk, no fast-math (IEEE results)."""
-    import numba
-
-    return numba.njit(cache=True, nogil=True)
+    return module.KERNELS

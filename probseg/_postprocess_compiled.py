@@ -19,263 +19,255 @@ Loading and switching off: :mod:`probseg._compiled`.
 
 from __future__ import annotations
 
-import functools
-from typing import Any, Callable
-
+import numba
 import numpy as np
 
-from . import _compiled
+from ._compiled import OK, UNJUDGED
 
-__all__ = ["available", "kernels"]
+__all__ = ["KERNELS"]
 
-
-def available() -> dict[str, Callable[..., Any]] | None:
-    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
-    return _compiled.load(kernels)
+njit = numba.njit(cache=True, nogil=True)
+TWO_PI = 2.0 * np.pi
 
 
-@functools.lru_cache(maxsize=1)
-def kernels() -> dict[str, Callable[..., Any]]:
-    """The compiled kernels, built once per process."""
-    njit = _compiled.njit()
+@njit
+def end_d2(sums, qx, qy, s0, s1, s2, s3, m2, zero_residual):
+    # _end_tests for one end of one group: sums = (n, Σx, Σy, Σxx, Σxy,
+    # Σyy, ΣS00, Σ(S01 + S10), ΣS11) about the group's first member.
+    n, sx, sy, sxx_o, sxy_o, syy_o, c00, c01, c11 = (sums[0], sums[1], sums[2], sums[3], sums[4],
+                                                      sums[5], sums[6], sums[7], sums[8])
+    mx, my = sx / n, sy / n
+    sxx, sxy, syy = sxx_o - n * mx * mx, sxy_o - n * mx * my, syy_o - n * my * my
+    theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+    c, s = np.cos(theta), np.sin(theta)
+    v = (c00 * c * c + c01 * c * s + c11 * s * s) / n + m2
+    e0, e1 = qx - mx, qy - my
+    k = n / (n - 1.0)
+    cxx = sxx - k * (e0 * e0)
+    cxy = sxy - k * e0 * e1
+    cyy = syy - k * (e1 * e1)
+    th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
+    ce, se = np.cos(th), np.sin(th)
+    r0, r1 = e0 * k, e1 * k
+    d = r0 * ce + r1 * se
+    t = -r0 * se + r1 * ce
+    stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
+    own = s0 * ce * ce + (s1 + s2) * ce * se + s3 * se * se + m2
+    var = own + v * (1.0 / (n - 1.0) + t * t / stt)
+    if var > 0:
+        return d * d / var
+    return 0.0 if abs(d) <= zero_residual else np.inf
 
-    @njit
-    def end_d2(sums, qx, qy, s0, s1, s2, s3, m2, zero_residual):
-        # _end_tests for one end of one group: sums = (n, Σx, Σy, Σxx, Σxy,
-        # Σyy, ΣS00, Σ(S01 + S10), ΣS11) about the group's first member.
-        n, sx, sy, sxx_o, sxy_o, syy_o, c00, c01, c11 = (sums[0], sums[1], sums[2], sums[3], sums[4],
-                                                          sums[5], sums[6], sums[7], sums[8])
+@njit
+def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
+    # trim_ends' rounds for each group. Returns the kept range (lo, hi) of
+    # each group as positions into flat, and the positions trimmed.
+    G = bounds.size - 1
+    lo = np.empty(G, dtype=np.intp)
+    hi = np.empty(G, dtype=np.intp)
+    trimmed = np.empty(flat.size, dtype=np.intp)
+    n_trimmed = 0
+    sums = np.empty(9)
+    for g in range(G):
+        a, b = bounds[g], bounds[g + 1] - 1
+        lo[g], hi[g] = a, b
+        x0, y0 = xy[flat[a], 0], xy[flat[a], 1]
+        sums[:] = 0.0
+        # np.add.reduceat adds the rows in order, from the group's first.
+        for q in range(a, b + 1):
+            p = flat[q]
+            qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
+            sums[0] += 1.0
+            sums[1] += qx
+            sums[2] += qy
+            sums[3] += qx * qx
+            sums[4] += qx * qy
+            sums[5] += qy * qy
+            sums[6] += c4[p, 0]
+            sums[7] += c4[p, 1] + c4[p, 2]
+            sums[8] += c4[p, 3]
+        budget0 = budget1 = max_end_trim
+        while True:
+            pl, ph = flat[lo[g]], flat[hi[g]]
+            d_lo = end_d2(sums, xy[pl, 0] - x0, xy[pl, 1] - y0, c4[pl, 0], c4[pl, 1], c4[pl, 2], c4[pl, 3],
+                          m2, zero_residual)
+            d_hi = end_d2(sums, xy[ph, 0] - x0, xy[ph, 1] - y0, c4[ph, 0], c4[ph, 1], c4[ph, 2], c4[ph, 3],
+                          m2, zero_residual)
+            f_lo = d_lo > limit and budget0 > 0
+            f_hi = d_hi > limit and budget1 > 0
+            if not (f_lo or f_hi):
+                break
+            # The worse failing end; a tie goes to the first, as argmax.
+            s_lo = d_lo if f_lo else -1.0
+            s_hi = d_hi if f_hi else -1.0
+            first = s_lo >= s_hi
+            at = lo[g] if first else hi[g]
+            p = flat[at]
+            qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
+            sums[0] -= 1.0
+            sums[1] -= qx
+            sums[2] -= qy
+            sums[3] -= qx * qx
+            sums[4] -= qx * qy
+            sums[5] -= qy * qy
+            sums[6] -= c4[p, 0]
+            sums[7] -= c4[p, 1] + c4[p, 2]
+            sums[8] -= c4[p, 3]
+            trimmed[n_trimmed] = at
+            n_trimmed += 1
+            if first:
+                lo[g] += 1
+                budget0 -= 1
+            else:
+                hi[g] -= 1
+                budget1 -= 1
+            if not (hi[g] - lo[g] + 1 > floor and (budget0 > 0 or budget1 > 0)):
+                break
+    return lo, hi, trimmed[:n_trimmed]
+
+@njit
+def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
+    # _residual_sums: each group's sum of d^2 / (n^T S n + m2) about its
+    # TLS line (_tls_lines' formulas); 0 for an empty group, inf for a
+    # group without a line (its NaN residuals fail the variance test).
+    G = bounds.size - 1
+    T = np.zeros(G)
+    big = 0.0  # np.abs(P).max() over all groups' members, as _tls_lines takes it
+    for q in range(flat.size):
+        p = flat[q]
+        big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+    for g in range(G):
+        a, b = bounds[g], bounds[g + 1]
+        if b == a:
+            continue
+        n = float(b - a)
+        sx = sy = 0.0
+        for q in range(a, b):
+            sx += xy[flat[q], 0]
+            sy += xy[flat[q], 1]
         mx, my = sx / n, sy / n
-        sxx, sxy, syy = sxx_o - n * mx * mx, sxy_o - n * mx * my, syy_o - n * my * my
+        sxx = sxy = syy = 0.0
+        for q in range(a, b):
+            qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+            sxx += qx * qx
+            sxy += qx * qy
+            syy += qy * qy
         theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
         c, s = np.cos(theta), np.sin(theta)
-        v = (c00 * c * c + c01 * c * s + c11 * s * s) / n + m2
-        e0, e1 = qx - mx, qy - my
-        k = n / (n - 1.0)
-        cxx = sxx - k * (e0 * e0)
-        cxy = sxy - k * e0 * e1
-        cyy = syy - k * (e1 * e1)
-        th = 0.5 * np.arctan2(-2.0 * cxy, -(cxx - cyy))
-        ce, se = np.cos(th), np.sin(th)
-        r0, r1 = e0 * k, e1 * k
-        d = r0 * ce + r1 * se
-        t = -r0 * se + r1 * ce
-        stt = cxx * se * se - 2.0 * cxy * ce * se + cyy * ce * ce
-        own = s0 * ce * ce + (s1 + s2) * ce * se + s3 * se * se + m2
-        var = own + v * (1.0 / (n - 1.0) + t * t / stt)
-        if var > 0:
-            return d * d / var
-        return 0.0 if abs(d) <= zero_residual else np.inf
-
-    @njit
-    def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
-        # trim_ends' rounds for each group. Returns the kept range (lo, hi) of
-        # each group as positions into flat, and the positions trimmed.
-        G = bounds.size - 1
-        lo = np.empty(G, dtype=np.intp)
-        hi = np.empty(G, dtype=np.intp)
-        trimmed = np.empty(flat.size, dtype=np.intp)
-        n_trimmed = 0
-        sums = np.empty(9)
-        for g in range(G):
-            a, b = bounds[g], bounds[g + 1] - 1
-            lo[g], hi[g] = a, b
-            x0, y0 = xy[flat[a], 0], xy[flat[a], 1]
-            sums[:] = 0.0
-            # np.add.reduceat adds the rows in order, from the group's first.
-            for q in range(a, b + 1):
-                p = flat[q]
-                qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
-                sums[0] += 1.0
-                sums[1] += qx
-                sums[2] += qy
-                sums[3] += qx * qx
-                sums[4] += qx * qy
-                sums[5] += qy * qy
-                sums[6] += c4[p, 0]
-                sums[7] += c4[p, 1] + c4[p, 2]
-                sums[8] += c4[p, 3]
-            budget0 = budget1 = max_end_trim
-            while True:
-                pl, ph = flat[lo[g]], flat[hi[g]]
-                d_lo = end_d2(sums, xy[pl, 0] - x0, xy[pl, 1] - y0, c4[pl, 0], c4[pl, 1], c4[pl, 2], c4[pl, 3],
-                              m2, zero_residual)
-                d_hi = end_d2(sums, xy[ph, 0] - x0, xy[ph, 1] - y0, c4[ph, 0], c4[ph, 1], c4[ph, 2], c4[ph, 3],
-                              m2, zero_residual)
-                f_lo = d_lo > limit and budget0 > 0
-                f_hi = d_hi > limit and budget1 > 0
-                if not (f_lo or f_hi):
-                    break
-                # The worse failing end; a tie goes to the first, as argmax.
-                s_lo = d_lo if f_lo else -1.0
-                s_hi = d_hi if f_hi else -1.0
-                first = s_lo >= s_hi
-                at = lo[g] if first else hi[g]
-                p = flat[at]
-                qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
-                sums[0] -= 1.0
-                sums[1] -= qx
-                sums[2] -= qy
-                sums[3] -= qx * qx
-                sums[4] -= qx * qy
-                sums[5] -= qy * qy
-                sums[6] -= c4[p, 0]
-                sums[7] -= c4[p, 1] + c4[p, 2]
-                sums[8] -= c4[p, 3]
-                trimmed[n_trimmed] = at
-                n_trimmed += 1
-                if first:
-                    lo[g] += 1
-                    budget0 -= 1
-                else:
-                    hi[g] -= 1
-                    budget1 -= 1
-                if not (hi[g] - lo[g] + 1 > floor and (budget0 > 0 or budget1 > 0)):
-                    break
-        return lo, hi, trimmed[:n_trimmed]
-
-    @njit
-    def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
-        # _residual_sums: each group's sum of d^2 / (n^T S n + m2) about its
-        # TLS line (_tls_lines' formulas); 0 for an empty group, inf for a
-        # group without a line (its NaN residuals fail the variance test).
-        G = bounds.size - 1
-        T = np.zeros(G)
-        big = 0.0  # np.abs(P).max() over all groups' members, as _tls_lines takes it
-        for q in range(flat.size):
+        rho = mx * c + my * s
+        lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
+        tol = 64.0 * eps * big
+        if lam_max <= n * (tol * tol):
+            T[g] = np.inf
+            continue
+        total = 0.0
+        for q in range(a, b):
             p = flat[q]
-            big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
-        for g in range(G):
-            a, b = bounds[g], bounds[g + 1]
-            if b == a:
-                continue
-            n = float(b - a)
-            sx = sy = 0.0
-            for q in range(a, b):
-                sx += xy[flat[q], 0]
-                sy += xy[flat[q], 1]
-            mx, my = sx / n, sy / n
-            sxx = sxy = syy = 0.0
-            for q in range(a, b):
-                qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
-                sxx += qx * qx
-                sxy += qx * qy
-                syy += qy * qy
-            theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
-            c, s = np.cos(theta), np.sin(theta)
-            rho = mx * c + my * s
-            lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
-            tol = 64.0 * eps * big
-            if lam_max <= n * (tol * tol):
-                T[g] = np.inf
-                continue
-            total = 0.0
-            for q in range(a, b):
-                p = flat[q]
-                d = xy[p, 0] * c + xy[p, 1] * s - rho
-                var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s + m2
-                if var > 0:
-                    total += d * d / var
-                elif not abs(d) <= zero_residual:
-                    total += np.inf
-            T[g] = total
-        return T
+            d = xy[p, 0] * c + xy[p, 1] * s - rho
+            var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s + m2
+            if var > 0:
+                total += d * d / var
+            elif not abs(d) <= zero_residual:
+                total += np.inf
+        T[g] = total
+    return T
 
-    two_pi = 2.0 * np.pi
 
-    @njit
-    def tls_fits(xy, c4, flat, bounds, eps):
-        # _fit_many's TLS branch: each group's line with its first-order
-        # covariance, and whether the batched checks failed (that group is
-        # then fitted alone, which raises the single fit's error).
-        G = bounds.size - 1
-        rho_out = np.empty(G)
-        theta_out = np.empty(G)
-        C = np.empty((G, 2, 2))
-        bad = np.zeros(G, dtype=np.bool_)
-        big = 0.0
-        for q in range(flat.size):
+@njit
+def tls_fits(xy, c4, flat, bounds, eps):
+    # _fit_many's TLS branch: each group's line with its first-order
+    # covariance, and whether the batched checks failed (that group is
+    # then fitted alone, which raises the single fit's error).
+    G = bounds.size - 1
+    rho_out = np.empty(G)
+    theta_out = np.empty(G)
+    C = np.empty((G, 2, 2))
+    bad = np.zeros(G, dtype=np.bool_)
+    big = 0.0
+    for q in range(flat.size):
+        p = flat[q]
+        big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+    for g in range(G):
+        a0, b0 = bounds[g], bounds[g + 1]
+        n = float(b0 - a0)
+        sx = sy = 0.0
+        for q in range(a0, b0):
+            sx += xy[flat[q], 0]
+            sy += xy[flat[q], 1]
+        mx, my = sx / n, sy / n
+        sxx = sxy = syy = 0.0
+        for q in range(a0, b0):
+            qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+            sxx += qx * qx
+            sxy += qx * qy
+            syy += qy * qy
+        a, bb = 2.0 * sxy, sxx - syy
+        spread = np.hypot(a, bb)
+        lam_max = 0.5 * (sxx + syy + spread)
+        tol = 64.0 * eps * big
+        is_bad = lam_max <= n * (tol * tol) or spread <= 1e-12 * lam_max
+        theta = 0.5 * np.arctan2(-a, -bb)
+        c, s = np.cos(theta), np.sin(theta)
+        rho = mx * c + my * s
+        if rho < 0.0:
+            rho, c, s = -rho, -c, -s
+            theta = theta + np.pi
+        cc, ss, csg = c * c, s * s, c * s
+        sum_u = uu = M11 = sua = sdb = suau = sdbu = sddc = 0.0
+        for q in range(a0, b0):
             p = flat[q]
-            big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
-        for g in range(G):
-            a0, b0 = bounds[g], bounds[g + 1]
-            n = float(b0 - a0)
-            sx = sy = 0.0
-            for q in range(a0, b0):
-                sx += xy[flat[q], 0]
-                sy += xy[flat[q], 1]
-            mx, my = sx / n, sy / n
-            sxx = sxy = syy = 0.0
-            for q in range(a0, b0):
-                qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
-                sxx += qx * qx
-                sxy += qx * qy
-                syy += qy * qy
-            a, bb = 2.0 * sxy, sxx - syy
-            spread = np.hypot(a, bb)
-            lam_max = 0.5 * (sxx + syy + spread)
-            tol = 64.0 * eps * big
-            is_bad = lam_max <= n * (tol * tol) or spread <= 1e-12 * lam_max
-            theta = 0.5 * np.arctan2(-a, -bb)
-            c, s = np.cos(theta), np.sin(theta)
-            rho = mx * c + my * s
-            if rho < 0.0:
-                rho, c, s = -rho, -c, -s
-                theta = theta + np.pi
-            cc, ss, csg = c * c, s * s, c * s
-            sum_u = uu = M11 = sua = sdb = suau = sdbu = sddc = 0.0
-            for q in range(a0, b0):
-                p = flat[q]
-                x, y = xy[p, 0], xy[p, 1]
-                d = x * c + y * s - rho
-                u = y * c - x * s
-                s00, s01, s10, s11 = c4[p, 0], c4[p, 1], c4[p, 2], c4[p, 3]
-                ak = s00 * cc + (s01 + s10) * csg + s11 * ss
-                bk = (s11 - s00) * csg + s01 * cc - s10 * ss
-                ck = s00 * ss - (s01 + s10) * csg + s11 * cc
-                ua, db = u * ak, d * bk
-                sum_u += u
-                uu += u * u
-                M11 += ak
-                sua += ua
-                sdb += db
-                suau += ua * u
-                sdbu += db * u
-                sddc += d * d * ck
-            sum_dd = 0.5 * (sxx + syy - spread)
-            A11, A12, A21, A22 = -n, sum_u, -sum_u, uu - sum_dd
-            M12 = sua + sdb
-            M22 = suau + 2.0 * sdbu + sddc
-            det = A11 * A22 - A12 * A21
-            if not abs(det) > 0:
-                is_bad = True
-                det = 1.0
-            i00, i01, i10, i11 = A22 / det, -A12 / det, -A21 / det, A11 / det
-            # Ai @ M @ Ai^T, then symmetrised.
-            t00 = i00 * M11 + i01 * M12
-            t01 = i00 * M12 + i01 * M22
-            t10 = i10 * M11 + i11 * M12
-            t11 = i10 * M12 + i11 * M22
-            p00 = t00 * i00 + t01 * i01
-            p01 = t00 * i10 + t01 * i11
-            p10 = t10 * i00 + t11 * i01
-            p11 = t10 * i10 + t11 * i11
-            C[g, 0, 0] = 0.5 * (p00 + p00)
-            C[g, 0, 1] = 0.5 * (p01 + p10)
-            C[g, 1, 0] = 0.5 * (p10 + p01)
-            C[g, 1, 1] = 0.5 * (p11 + p11)
-            # theta = pi - mod(pi - theta, 2 pi), numpy's floored mod.
-            x = np.pi - theta
-            r = np.fmod(x, two_pi)
-            if r != 0.0:
-                if r < 0.0:
-                    r += two_pi
-            else:
-                r = 0.0
-            theta = np.pi - r
-            if not (np.isfinite(rho) and np.isfinite(theta)):
-                is_bad = True
-            rho_out[g], theta_out[g], bad[g] = rho, theta, is_bad
-        return rho_out, theta_out, C, bad
+            x, y = xy[p, 0], xy[p, 1]
+            d = x * c + y * s - rho
+            u = y * c - x * s
+            s00, s01, s10, s11 = c4[p, 0], c4[p, 1], c4[p, 2], c4[p, 3]
+            ak = s00 * cc + (s01 + s10) * csg + s11 * ss
+            bk = (s11 - s00) * csg + s01 * cc - s10 * ss
+            ck = s00 * ss - (s01 + s10) * csg + s11 * cc
+            ua, db = u * ak, d * bk
+            sum_u += u
+            uu += u * u
+            M11 += ak
+            sua += ua
+            sdb += db
+            suau += ua * u
+            sdbu += db * u
+            sddc += d * d * ck
+        sum_dd = 0.5 * (sxx + syy - spread)
+        A11, A12, A21, A22 = -n, sum_u, -sum_u, uu - sum_dd
+        M12 = sua + sdb
+        M22 = suau + 2.0 * sdbu + sddc
+        det = A11 * A22 - A12 * A21
+        if not abs(det) > 0:
+            is_bad = True
+            det = 1.0
+        i00, i01, i10, i11 = A22 / det, -A12 / det, -A21 / det, A11 / det
+        # Ai @ M @ Ai^T, then symmetrised.
+        t00 = i00 * M11 + i01 * M12
+        t01 = i00 * M12 + i01 * M22
+        t10 = i10 * M11 + i11 * M12
+        t11 = i10 * M12 + i11 * M22
+        p00 = t00 * i00 + t01 * i01
+        p01 = t00 * i10 + t01 * i11
+        p10 = t10 * i00 + t11 * i01
+        p11 = t10 * i10 + t11 * i11
+        C[g, 0, 0] = 0.5 * (p00 + p00)
+        C[g, 0, 1] = 0.5 * (p01 + p10)
+        C[g, 1, 0] = 0.5 * (p10 + p01)
+        C[g, 1, 1] = 0.5 * (p11 + p11)
+        # theta = pi - mod(pi - theta, 2 pi), numpy's floored mod.
+        x = np.pi - theta
+        r = np.fmod(x, TWO_PI)
+        if r != 0.0:
+            if r < 0.0:
+                r += TWO_PI
+        else:
+            r = 0.0
+        theta = np.pi - r
+        if not (np.isfinite(rho) and np.isfinite(theta)):
+            is_bad = True
+        rho_out[g], theta_out[g], bad[g] = rho, theta, is_bad
+    return rho_out, theta_out, C, bad
 
-    return {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits}
+
+#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
+KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits}

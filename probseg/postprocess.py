@@ -38,7 +38,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import _postprocess_compiled
+from . import _compiled
 from .errors import ConfigError, FitError, ShapeError
 from .fitting import _tls_trusted, _trusted_points
 from .gating import EuclideanGate, Gate, MahalanobisGate, accept_jointly, chi2_thresholds
@@ -349,7 +349,7 @@ def _fit_many(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, method: 
     b = bounds.tolist()
     if np.any(sizes < 2):
         return [_fit(points.xy[flat[lo:hi]], points.cov[flat[lo:hi]], method) for lo, hi in zip(b[:-1], b[1:])]
-    kernels = _postprocess_compiled.available() if method == "tls" else None
+    kernels = _compiled.kernels("postprocess") if method == "tls" else None
     if kernels is not None:
         rho_k, theta_k, C_k, bad_k = kernels["tls_fits"](
             np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
@@ -753,10 +753,11 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     floor = max(criteria.min_points, 4) if keep is None else int(keep)
     trimmed: list[int] = []
     active = [k for k, a in enumerate(arrays) if a.size > floor]
-    kernels = _postprocess_compiled.available() if active else None
+    kernels = _compiled.kernels("postprocess") if active else None
     if kernels is not None:
         flat, bounds = _flatten(points, [arrays[k] for k in active])
-        lo, hi, at = kernels["trim"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)), flat, bounds, limit,
+        lo, hi, at = kernels["trim"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+                                     flat, bounds, limit,
                                      float(gate.model_sigma) ** 2, int(criteria.max_end_trim), floor, _ZERO_RESIDUAL)
         trimmed = points.indices.take(flat.take(at)).tolist()
         starts = bounds[:-1]
@@ -982,9 +983,10 @@ def _residual_sums(points: ScanPoints, flat: np.ndarray, bounds: np.ndarray, gat
     sizes = np.diff(bounds)
     if flat.size == 0:
         return np.zeros(sizes.size)
-    kernels = _postprocess_compiled.available()
+    kernels = _compiled.kernels("postprocess")
     if kernels is not None:
-        return kernels["residual_sums"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+        return kernels["residual_sums"](np.ascontiguousarray(points.xy),
+                                        np.ascontiguousarray(points.cov.reshape(-1, 4)),
                                         np.ascontiguousarray(flat, dtype=np.intp),
                                         np.ascontiguousarray(bounds, dtype=np.intp), float(gate.model_sigma) ** 2,
                                         _ZERO_RESIDUAL, _EPS)

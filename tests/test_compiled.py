@@ -28,27 +28,47 @@ def _numpy_only(monkeypatch):
 
 
 def test_kernels_load():
-    from probseg import _postprocess_compiled
-    from probseg.segmenters import _hough_compiled, _split_merge_compiled
+    for name in ("split_merge", "hough", "ransac", "postprocess"):
+        assert _compiled.kernels(name) is not None, f"{name}: numba is a dependency; the kernels must load"
 
-    for module in (_postprocess_compiled, _hough_compiled, _split_merge_compiled):
-        assert module.available() is not None, f"{module.__name__}: numba is a dependency; the kernels must load"
+
+def test_kernels_are_found_in_numba_cache_by_the_next_process(tmp_path):
+    """Module-level kernels: a second process loads every one from the cache instead of compiling it."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import numpy as np\n"
+        "from probseg.evaluate.datasets import simulated_frames\n"
+        "from probseg.pipeline import segment\n"
+        "f = simulated_frames('office', 1, seed=1)[0]\n"
+        "for m in ('split_merge', 'ransac', 'hough_revote', 'hough_neighbour'):\n"
+        "    for g in (None, 'mahalanobis'):\n"
+        "        segment(f.scan, m, gate=g)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "NUMBA_DEBUG_CACHE": "1"}
+    env.pop(_compiled.ENV_SWITCH, None)
+    first = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert "data saved" in first.stdout
+    again = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert "data loaded" in again.stdout
+    assert "data saved" not in again.stdout, "a kernel was compiled again: " + " ".join(
+        line for line in again.stdout.splitlines() if "saved" in line)
 
 
 def test_switch_off_by_environment(monkeypatch):
-    from probseg import _postprocess_compiled
-
     monkeypatch.setenv(_compiled.ENV_SWITCH, "0")
     _compiled._load.cache_clear()
     try:
-        assert _postprocess_compiled.available() is None
+        assert _compiled.kernels("postprocess") is None
     finally:
         monkeypatch.delenv(_compiled.ENV_SWITCH)
         _compiled._load.cache_clear()
-    assert _postprocess_compiled.available() is not None
+    assert _compiled.kernels("postprocess") is not None
     with _compiled.numpy_paths():
-        assert _postprocess_compiled.available() is None
-    assert _postprocess_compiled.available() is not None
+        assert _compiled.kernels("postprocess") is None
+    assert _compiled.kernels("postprocess") is not None
 
 
 def _foreign_end_groups(rng, n_groups):

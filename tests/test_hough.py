@@ -285,15 +285,15 @@ def _revote_cases():
 @pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)}])
 def test_compiled_revote_equals_the_numpy_loop(gate, params, monkeypatch):
     """The numba revote loop gives the numpy loop's groups, lines (to 1e-12) and diagnostics."""
-    from probseg.segmenters import _hough_compiled
+    from probseg import _compiled
 
-    assert _hough_compiled.available() is not None, "numba is a dependency; the kernels must load"
+    assert _compiled.kernels("hough") is not None, "numba is a dependency; the kernels must load"
     seg = HoughRevote(**params)
     cases = _revote_cases()
     fast = [seg.groups(p, gate) for p in cases]
-    monkeypatch.setattr(_hough_compiled, "available", lambda: None)
-    for points, a in zip(cases, fast):
-        b = seg.groups(points, gate)
+    with _compiled.numpy_paths():
+        slow = [seg.groups(p, gate) for p in cases]
+    for points, a, b in zip(cases, fast, slow):
         assert len(a.groups) == len(b.groups)
         for ga, gb in zip(a.groups, b.groups):
             np.testing.assert_array_equal(ga.indices, gb.indices)
@@ -310,15 +310,15 @@ def test_compiled_revote_equals_the_numpy_loop(gate, params, monkeypatch):
 def test_compiled_revote_takes_the_numpy_loop_for_other_gates_and_unjudged_values(monkeypatch):
     from dataclasses import dataclass
 
-    from probseg.segmenters import _hough_compiled
+    from probseg import _compiled
 
     @dataclass(frozen=True)
     class OwnGate(EuclideanGate):
         pass
 
     calls = []
-    real = _hough_compiled.available()
-    monkeypatch.setattr(_hough_compiled, "available", lambda: calls.append(1) or real)
+    real = _compiled.kernels
+    monkeypatch.setattr(_compiled, "kernels", lambda name: calls.append(name) or real(name))
     points, _ = scan_points(ROOM, np.random.default_rng(1))
     seg = HoughRevote()
     assert seg._revote_compiled(points, OwnGate(0.05), True, *seg._vote(points)[:3]) is None
@@ -330,7 +330,8 @@ def test_compiled_revote_takes_the_numpy_loop_for_other_gates_and_unjudged_value
     assert calls
 
 
-@pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(alpha=0.01, model_sigma=0.01)])
+@pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01),
+                                  MahalanobisGate(alpha=0.01, model_sigma=0.01)])
 @pytest.mark.parametrize("params", [{}, {"refits": 0}, {"connectivity": 4, "refits": 1}])
 def test_compiled_neighbour_extraction_equals_the_numpy_one(gate, params):
     """The numba extraction of every cluster maximum gives _extract_many's groups and lines (to 1e-12)."""
@@ -354,13 +355,13 @@ def test_compiled_neighbour_extraction_equals_the_numpy_one(gate, params):
 
 
 def test_compiled_vote_equals_numpy_on_edges_and_beyond_r_max():
-    from probseg.segmenters import _hough_compiled
+    from probseg import _compiled
     from probseg.segmenters.hough import _count, _vote_cells
 
     grid = hough_grid(0.1, np.deg2rad(2.0), 8.1)
     rng = np.random.default_rng(0)
     xy = np.vstack((rng.uniform(-9, 9, (500, 2)), [[8.1, 0.0], [-8.1, 0.0], [0.0, 8.1], [0.05, 0.0], [0.0, 0.0]]))
-    flat, acc = _hough_compiled.available()["vote"](np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]),
+    flat, acc = _compiled.kernels("hough")["vote"](np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]),
                                                     grid.cos, grid.sin, float(grid.rho_edges[0]),
                                                     1.0 / grid.rho_step, grid.shape[0])
     expected = _vote_cells(xy, grid)

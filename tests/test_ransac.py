@@ -324,9 +324,7 @@ def test_compiled_draw_loop_equals_the_numpy_loop(method, gate, params):
     from probseg import _compiled
     from probseg.evaluate.datasets import simulated_frames
     from probseg.pipeline import segment_many
-    from probseg.segmenters import _ransac_compiled
-
-    assert _ransac_compiled.available() is not None, "numba is a dependency; the kernels must load"
+    assert _compiled.kernels("ransac") is not None, "numba is a dependency; the kernels must load"
     scans = [f.scan for w in ("office", "random_polygons", "hokuyo:corridor") for f in simulated_frames(w, 2, seed=4)]
     rng_fast, rng_slow = np.random.default_rng(8), np.random.default_rng(8)
     fast = list(segment_many(scans, method, gate=gate, rng=rng_fast, **params))

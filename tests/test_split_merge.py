@@ -414,10 +414,10 @@ COMPILED_GATES = [EuclideanGate(0.08), EuclideanGate(0.02, per_metre=0.01), Maha
 @pytest.mark.parametrize("gate", COMPILED_GATES)
 def test_compiled_split_and_merge_equal_the_numpy_paths(gate, monkeypatch):
     """The numba kernels find exactly the numpy paths' vertices, split by split and for the whole loop."""
-    from probseg.segmenters import _split_merge_compiled as compiled
+    from probseg import _compiled as compiled
     from probseg.segmenters import split_merge as sm
 
-    assert compiled.available() is not None, "numba is a dependency; the kernels must load"
+    assert compiled.kernels("split_merge") is not None, "numba is a dependency; the kernels must load"
     cases = _compiled_cases()
     loops = []
     for points in cases:
@@ -430,15 +430,14 @@ def test_compiled_split_and_merge_equal_the_numpy_paths(gate, monkeypatch):
         np.testing.assert_array_equal(fast, numpy_split(cache, gate, a, b))
         vertices = sm._split_polyline(cache, gate, n)
         fast_merge = sm._merge_mne(cache, vertices)
-        with monkeypatch.context() as m:
-            m.setattr(compiled, "available", lambda: None)
+        with compiled.numpy_paths():
             slow_merge = sm._merge_mne(sm._Cache(points, gate.needs_variance), vertices)
         np.testing.assert_array_equal(fast_merge[0], slow_merge[0])
         assert fast_merge[1] == slow_merge[1]
         loops.append(SplitMerge().polyline(points, gate))
-    monkeypatch.setattr(compiled, "available", lambda: None)
-    for points, (V, info) in zip(cases, loops):
-        V_numpy, info_numpy = SplitMerge().polyline(points, gate)
+    with compiled.numpy_paths():
+        numpy_loops = [SplitMerge().polyline(points, gate) for points in cases]
+    for (V, info), (V_numpy, info_numpy) in zip(loops, numpy_loops):
         np.testing.assert_array_equal(V, V_numpy)
         assert info == info_numpy
 
@@ -447,7 +446,7 @@ def test_compiled_split_defers_what_it_cannot_judge(monkeypatch):
     """Zero variances (exact points, no model sigma) and other gates take the numpy path."""
     from dataclasses import dataclass
 
-    from probseg.segmenters import _split_merge_compiled as compiled
+    from probseg import _compiled as compiled
     from probseg.segmenters import split_merge as sm
 
     phi = np.deg2rad(np.arange(0.0, 90.0, 1.0))
@@ -458,9 +457,8 @@ def test_compiled_split_defers_what_it_cannot_judge(monkeypatch):
     a, b = np.array([0]), np.array([r.size - 1])
     assert sm._split_compiled(cache, gate, a, b) is None
     V, _ = SplitMerge().polyline(exact, gate)
-    monkeypatch.setattr(compiled, "available", lambda: None)
-    np.testing.assert_array_equal(V, SplitMerge().polyline(exact, gate)[0])
-    monkeypatch.undo()
+    with compiled.numpy_paths():
+        np.testing.assert_array_equal(V, SplitMerge().polyline(exact, gate)[0])
 
     @dataclass(frozen=True)
     class LoudGate(EuclideanGate):

@@ -19,382 +19,369 @@ Loading, switching off and the status codes: :mod:`probseg._compiled`.
 
 from __future__ import annotations
 
-import functools
-from typing import Any, Callable
-
+import numba
 import numpy as np
 
-from .. import _compiled
-from .._compiled import OK, UNJUDGED
+from .._compiled import EUCLIDEAN, MAHALANOBIS, OK, UNJUDGED
 
-__all__ = ["OK", "UNJUDGED", "available", "kernels"]
+__all__ = ["KERNELS"]
 
-#: Gate kinds of the kernel.
-EUCLIDEAN = 0
-MAHALANOBIS = 1
+njit = numba.njit(cache=True, nogil=True)
+TWO_PI = 2.0 * np.pi
 
 
-def available() -> dict[str, Callable[..., Any]] | None:
-    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
-    return _compiled.load(kernels)
+@njit
+def tls(x, y, c4, idx, m, eps):
+    # probseg.fitting._tls with covariances, then _make_line's
+    # normalisation. Returns (ok, rho, theta, P11, P12, P22); ok is 0 where
+    # _tls raises FitError (no direction) and -1 for a non-finite line.
+    n = float(m)
+    p0x, p0y = x[idx[0]], y[idx[0]]
+    qxx = qxy = qyy = qx = qy = 0.0
+    for k in range(m):
+        dx = x[idx[k]] - p0x
+        dy = y[idx[k]] - p0y
+        qxx += dx * dx
+        qxy += dx * dy
+        qyy += dy * dy
+        qx += dx
+        qy += dy
+    mx, my = p0x + qx / n, p0y + qy / n
+    sxx, sxy, syy = qxx - qx * qx / n, qxy - qx * qy / n, qyy - qy * qy / n
+    a, b = 2.0 * sxy, sxx - syy
+    spread = np.hypot(a, b)
+    lam_max = 0.5 * (sxx + syy + spread)
+    lam_min = max(0.5 * (sxx + syy - spread), 0.0)
+    scale = eps * (abs(mx) + abs(my) + np.sqrt(max(lam_max, 0.0) / n))
+    if lam_max <= n * scale * scale or spread <= 1e-12 * lam_max:
+        return 0, 0.0, 0.0, 0.0, 0.0, 0.0
+    theta = 0.5 * np.arctan2(-a, -b)
+    c, s = np.cos(theta), np.sin(theta)
+    rho = mx * c + my * s
+    if rho < 0.0:
+        rho, theta, c, s = -rho, theta + np.pi, -c, -s
+    ubar = -mx * s + my * c
+    sum_u = n * ubar
+    sum_uu = lam_max + n * ubar * ubar
+    A11, A12, A21, A22 = -n, sum_u, -sum_u, sum_uu - lam_min
+    cs2, c2s2 = 2.0 * c * s, c * c - s * s
+    T00 = T01 = T02 = T03 = 0.0
+    T10 = T12 = T21 = T23 = 0.0
+    T30 = T41 = T42 = T53 = 0.0
+    for k in range(m):
+        i = idx[k]
+        w0 = x[i] * (-cs2) + y[i] * c2s2 + rho * s
+        w1 = x[i] * c2s2 + y[i] * cs2 + -rho * c
+        sa, sb, se, sd = c4[i, 0], c4[i, 1], c4[i, 2], c4[i, 3]
+        T00 += sa
+        T01 += sb
+        T02 += se
+        T03 += sd
+        T10 += w0 * sa
+        T12 += w0 * se
+        T21 += w1 * sb
+        T23 += w1 * sd
+        T30 += w0 * w0 * sa
+        T41 += w0 * w1 * sb
+        T42 += w0 * w1 * se
+        T53 += w1 * w1 * sd
+    M11 = T00 * c * c + (T01 + T02) * c * s + T03 * s * s
+    M12 = c * (T10 + T21) + s * (T12 + T23)
+    M22 = T30 + (T41 + T42) + T53
+    det = A11 * A22 - A12 * A21
+    i11, i12, i21, i22 = A22 / det, -A12 / det, -A21 / det, A11 / det
+    r11, r12 = i11 * M11 + i12 * M12, i11 * M12 + i12 * M22
+    r21, r22 = i21 * M11 + i22 * M12, i21 * M12 + i22 * M22
+    P11 = r11 * i11 + r12 * i12
+    P12 = r11 * i21 + r12 * i22
+    P22 = r21 * i21 + r22 * i22
+    if not (np.isfinite(rho) and np.isfinite(theta)):
+        return -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    # math.remainder(theta, 2 pi) for theta in (-pi/2, 3 pi/2]: exact (Sterbenz).
+    if theta > np.pi:
+        theta -= TWO_PI
+    if theta <= -np.pi:
+        theta = np.pi
+    return 1, rho, theta, P11, P12, P22
 
+@njit
+def close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho, theta, l00, l01, l11,
+                 kind, threshold, per_metre, m2, limit, out):
+    # hough._close_points: the candidates the gate accepts for the line.
+    # Returns the count written to out, or -1 for a value it cannot judge.
+    c, s = np.cos(theta), np.sin(theta)
+    k = 0
+    for j in range(n_cand):
+        i = cand[j]
+        d = x[i] * c + y[i] * s - rho
+        if kind == EUCLIDEAN:
+            if d != d:
+                return -1
+            lim = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
+            ok = abs(d) <= lim
+        else:
+            var = cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
+            h1 = y[i] * c - x[i] * s
+            var += (l11 * h1 - 2.0 * l01) * h1 + l00
+            vm = var + m2
+            if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
+                return -1
+            ok = d * d / vm <= limit
+        if ok:
+            out[k] = i
+            k += 1
+    return k
 
-@functools.lru_cache(maxsize=1)
-def kernels() -> dict[str, Callable[..., Any]]:
-    """The compiled kernels, built once per process."""
-    njit = _compiled.njit()
-    two_pi = 2.0 * np.pi
+@njit
+def longest_run(found, n_found, beams, max_gap):
+    # hough._longest_run: (start, length) of the first longest stretch.
+    if n_found < 3:
+        return 0, n_found
+    best_start, best_len, start = 0, 0, 0
+    for k in range(1, n_found + 1):
+        if k == n_found or beams[found[k]] - beams[found[k - 1]] > max_gap:
+            if k - start > best_len:
+                best_start, best_len = start, k - start
+            start = k
+    return best_start, best_len
 
-    @njit
-    def tls(x, y, c4, idx, m, eps):
-        # probseg.fitting._tls with covariances, then _make_line's
-        # normalisation. Returns (ok, rho, theta, P11, P12, P22); ok is 0 where
-        # _tls raises FitError (no direction) and -1 for a non-finite line.
-        n = float(m)
-        p0x, p0y = x[idx[0]], y[idx[0]]
-        qxx = qxy = qyy = qx = qy = 0.0
-        for k in range(m):
-            dx = x[idx[k]] - p0x
-            dy = y[idx[k]] - p0y
-            qxx += dx * dx
-            qxy += dx * dy
-            qyy += dy * dy
-            qx += dx
-            qy += dy
-        mx, my = p0x + qx / n, p0y + qy / n
-        sxx, sxy, syy = qxx - qx * qx / n, qxy - qx * qy / n, qyy - qy * qy / n
-        a, b = 2.0 * sxy, sxx - syy
-        spread = np.hypot(a, b)
-        lam_max = 0.5 * (sxx + syy + spread)
-        lam_min = max(0.5 * (sxx + syy - spread), 0.0)
-        scale = eps * (abs(mx) + abs(my) + np.sqrt(max(lam_max, 0.0) / n))
-        if lam_max <= n * scale * scale or spread <= 1e-12 * lam_max:
-            return 0, 0.0, 0.0, 0.0, 0.0, 0.0
-        theta = 0.5 * np.arctan2(-a, -b)
-        c, s = np.cos(theta), np.sin(theta)
-        rho = mx * c + my * s
-        if rho < 0.0:
-            rho, theta, c, s = -rho, theta + np.pi, -c, -s
-        ubar = -mx * s + my * c
-        sum_u = n * ubar
-        sum_uu = lam_max + n * ubar * ubar
-        A11, A12, A21, A22 = -n, sum_u, -sum_u, sum_uu - lam_min
-        cs2, c2s2 = 2.0 * c * s, c * c - s * s
-        T00 = T01 = T02 = T03 = 0.0
-        T10 = T12 = T21 = T23 = 0.0
-        T30 = T41 = T42 = T53 = 0.0
-        for k in range(m):
-            i = idx[k]
-            w0 = x[i] * (-cs2) + y[i] * c2s2 + rho * s
-            w1 = x[i] * c2s2 + y[i] * cs2 + -rho * c
-            sa, sb, se, sd = c4[i, 0], c4[i, 1], c4[i, 2], c4[i, 3]
-            T00 += sa
-            T01 += sb
-            T02 += se
-            T03 += sd
-            T10 += w0 * sa
-            T12 += w0 * se
-            T21 += w1 * sb
-            T23 += w1 * sd
-            T30 += w0 * w0 * sa
-            T41 += w0 * w1 * sb
-            T42 += w0 * w1 * se
-            T53 += w1 * w1 * sd
-        M11 = T00 * c * c + (T01 + T02) * c * s + T03 * s * s
-        M12 = c * (T10 + T21) + s * (T12 + T23)
-        M22 = T30 + (T41 + T42) + T53
-        det = A11 * A22 - A12 * A21
-        i11, i12, i21, i22 = A22 / det, -A12 / det, -A21 / det, A11 / det
-        r11, r12 = i11 * M11 + i12 * M12, i11 * M12 + i12 * M22
-        r21, r22 = i21 * M11 + i22 * M12, i21 * M12 + i22 * M22
-        P11 = r11 * i11 + r12 * i12
-        P12 = r11 * i21 + r12 * i22
-        P22 = r21 * i21 + r22 * i22
-        if not (np.isfinite(rho) and np.isfinite(theta)):
-            return -1, 0.0, 0.0, 0.0, 0.0, 0.0
-        # math.remainder(theta, 2 pi) for theta in (-pi/2, 3 pi/2]: exact (Sterbenz).
-        if theta > np.pi:
-            theta -= two_pi
-        if theta <= -np.pi:
-            theta = np.pi
-        return 1, rho, theta, P11, P12, P22
-
-    @njit
-    def close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho, theta, l00, l01, l11,
-                     kind, threshold, per_metre, m2, limit, out):
-        # hough._close_points: the candidates the gate accepts for the line.
-        # Returns the count written to out, or -1 for a value it cannot judge.
-        c, s = np.cos(theta), np.sin(theta)
-        k = 0
-        for j in range(n_cand):
-            i = cand[j]
-            d = x[i] * c + y[i] * s - rho
-            if kind == EUCLIDEAN:
-                if d != d:
-                    return -1
-                lim = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
-                ok = abs(d) <= lim
-            else:
-                var = cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
-                h1 = y[i] * c - x[i] * s
-                var += (l11 * h1 - 2.0 * l01) * h1 + l00
-                vm = var + m2
-                if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
-                    return -1
-                ok = d * d / vm <= limit
-            if ok:
-                out[k] = i
-                k += 1
-        return k
-
-    @njit
-    def longest_run(found, n_found, beams, max_gap):
-        # hough._longest_run: (start, length) of the first longest stretch.
-        if n_found < 3:
-            return 0, n_found
-        best_start, best_len, start = 0, 0, 0
-        for k in range(1, n_found + 1):
-            if k == n_found or beams[found[k]] - beams[found[k - 1]] > max_gap:
-                if k - start > best_len:
-                    best_start, best_len = start, k - start
-                start = k
-        return best_start, best_len
-
-    @njit
-    def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cell_l00, cell_l11,
-               min_points, refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
-        # HoughRevote.groups' loop. acc is modified in place.
-        n = x.size
-        cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
-        active = np.ones(n, dtype=np.bool_)
-        n_active = n
-        suppressed = np.zeros(acc.size, dtype=np.bool_)
-        n_suppressed = 0
-        n_degenerate = 0
-        members = np.empty(n, dtype=np.intp)
-        bounds = np.zeros(n + 1, dtype=np.intp)
-        params = np.empty((n, 5))
-        refitted_of = np.zeros(n, dtype=np.bool_)
-        cells = np.empty((n, 2), dtype=np.intp)
-        votes = np.empty(n, dtype=np.int64)
-        n_groups = 0
-        n_members = 0
-        in_acc = 0
+@njit
+def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cell_l00, cell_l11,
+           min_points, refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
+    # HoughRevote.groups' loop. acc is modified in place.
+    n = x.size
+    cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
+    active = np.ones(n, dtype=np.bool_)
+    n_active = n
+    suppressed = np.zeros(acc.size, dtype=np.bool_)
+    n_suppressed = 0
+    n_degenerate = 0
+    members = np.empty(n, dtype=np.intp)
+    bounds = np.zeros(n + 1, dtype=np.intp)
+    params = np.empty((n, 5))
+    refitted_of = np.zeros(n, dtype=np.bool_)
+    cells = np.empty((n, 2), dtype=np.intp)
+    votes = np.empty(n, dtype=np.int64)
+    n_groups = 0
+    n_members = 0
+    in_acc = 0
+    for f in range(acc.size):
+        in_acc += acc[f]
+    n_votes = in_acc
+    cand = np.empty(n, dtype=np.intp)
+    found = np.empty(n, dtype=np.intp)
+    new = np.empty(n, dtype=np.intp)
+    fit = np.empty(n, dtype=np.intp)
+    while n_active >= min_points:
+        best, v = -1, -1
         for f in range(acc.size):
-            in_acc += acc[f]
-        n_votes = in_acc
-        cand = np.empty(n, dtype=np.intp)
-        found = np.empty(n, dtype=np.intp)
-        new = np.empty(n, dtype=np.intp)
-        fit = np.empty(n, dtype=np.intp)
-        while n_active >= min_points:
-            best, v = -1, -1
-            for f in range(acc.size):
-                val = -1 if suppressed[f] else acc[f]
-                if val > v:
-                    best, v = f, val
-            if v < min_points:
-                break
-            ci, cj = best // n_theta, best % n_theta
-            n_cand = 0
-            n_voters = 0
-            for i in range(n):
-                if active[i]:
-                    cand[n_cand] = i
-                    n_cand += 1
-                    if flat[i, cj] == best:
-                        found[n_voters] = i
-                        n_voters += 1
-            rho0, theta0 = rho_centres[ci], thetas[cj]
-            r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
-            refitted_once = False
-            if refits <= 0 or n_voters < 2:
-                n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
-                                       cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
-                if n_found < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-            else:
-                n_found = n_voters
-                for k in range(refits):
-                    start, length = longest_run(found, n_found, beams, max_gap)
-                    for q in range(length):
-                        fit[q] = found[start + q]
-                    if length < 2:
-                        ok = 0
-                    else:
-                        ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
-                    if ok < 0:
-                        return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                    if ok == 0:  # no direction in the data: keep the last line
-                        if k == 0:
-                            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
-                                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
-                                                   limit, found)
-                            if n_found < 0:
-                                return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                        break
-                    r, t, p11, p12, p22 = fr, ft, f11, f12, f22
-                    refitted_once = True
-                    n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, r, t, p11, p12, p22,
-                                         kind, threshold, per_metre, m2, limit, new)
-                    if n_new < 0:
-                        return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                    same = n_new == n_found
-                    if same:
-                        for q in range(n_new):
-                            if new[q] != found[q]:
-                                same = False
-                                break
-                    for q in range(n_new):
-                        found[q] = new[q]
-                    n_found = n_new
-                    if n_new < 2 or same:
-                        break
-            if n_found < min_points:
-                suppressed[best] = True
-                n_suppressed += 1
-                continue
-            removed = 0
-            for q in range(n_found):
-                i = found[q]
-                active[i] = False
-                for j in range(n_theta):
-                    fl = flat[i, j]
-                    if fl >= 0:
-                        acc[fl] -= 1
-                        removed += 1
-            n_active -= n_found
-            in_acc -= removed
-            n_votes += in_acc
-            one_spot = True
-            x0, y0 = x[found[0]], y[found[0]]
-            for q in range(1, n_found):
-                if x[found[q]] != x0 or y[found[q]] != y0:
-                    one_spot = False
-                    break
-            if one_spot:
-                n_degenerate += 1
-                continue
-            for q in range(n_found):
-                members[n_members + q] = found[q]
-            n_members += n_found
-            bounds[n_groups + 1] = n_members
-            params[n_groups, 0] = r
-            params[n_groups, 1] = t
-            params[n_groups, 2] = p11
-            params[n_groups, 3] = p12
-            params[n_groups, 4] = p22
-            refitted_of[n_groups] = refitted_once
-            cells[n_groups, 0] = ci
-            cells[n_groups, 1] = cj
-            votes[n_groups] = v
-            n_groups += 1
-        return (OK, members, bounds, params, refitted_of, cells, votes, n_groups, n_votes, n_suppressed,
-                n_degenerate)
-
-    @njit
-    def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, thetas, cell_l00, cell_l11,
-                      refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
-        # hough._extract_many (Hough by neighbourship): every cell's points
-        # with all points as candidates, each cell on its own; the numpy
-        # version batches the cells' refit rounds, with the same steps.
-        n = x.size
-        n_cells = cells.shape[0]
-        cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
-        cand = np.arange(n)
-        members = np.empty(n * max(n_cells, 1), dtype=np.intp)
-        bounds = np.zeros(n_cells + 1, dtype=np.intp)
-        params = np.empty((n_cells, 5))
-        refitted_of = np.zeros(n_cells, dtype=np.bool_)
-        found = np.empty(n, dtype=np.intp)
-        new = np.empty(n, dtype=np.intp)
-        fit = np.empty(n, dtype=np.intp)
-        n_members = 0
-        for cc in range(n_cells):
-            ci, cj = cells[cc, 0], cells[cc, 1]
-            target = ci * n_theta + cj
-            n_voters = 0
-            for i in range(n):
-                if flat[i, cj] == target:
+            val = -1 if suppressed[f] else acc[f]
+            if val > v:
+                best, v = f, val
+        if v < min_points:
+            break
+        ci, cj = best // n_theta, best % n_theta
+        n_cand = 0
+        n_voters = 0
+        for i in range(n):
+            if active[i]:
+                cand[n_cand] = i
+                n_cand += 1
+                if flat[i, cj] == best:
                     found[n_voters] = i
                     n_voters += 1
-            rho0, theta0 = rho_centres[ci], thetas[cj]
-            r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
-            refitted_once = False
-            if refits <= 0 or n_voters < 2:
-                n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
-                                       cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
-                if n_found < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of
-            else:
-                n_found = n_voters
-                for k in range(refits):
-                    start, length = longest_run(found, n_found, beams, max_gap)
-                    for q in range(length):
-                        fit[q] = found[start + q]
-                    if length < 2:
-                        ok = 0
-                    else:
-                        ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
-                    if ok < 0:
-                        return UNJUDGED, members, bounds, params, refitted_of
-                    if ok == 0:
-                        if k == 0:
-                            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
-                                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
-                                                   limit, found)
-                            if n_found < 0:
-                                return UNJUDGED, members, bounds, params, refitted_of
-                        break
-                    r, t, p11, p12, p22 = fr, ft, f11, f12, f22
-                    refitted_once = True
-                    n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, r, t, p11, p12, p22,
-                                         kind, threshold, per_metre, m2, limit, new)
-                    if n_new < 0:
-                        return UNJUDGED, members, bounds, params, refitted_of
-                    same = n_new == n_found
-                    if same:
-                        for q in range(n_new):
-                            if new[q] != found[q]:
-                                same = False
-                                break
-                    for q in range(n_new):
-                        found[q] = new[q]
-                    n_found = n_new
-                    if n_new < 2 or same:
-                        break
-            for q in range(n_found):
-                members[n_members + q] = found[q]
-            n_members += n_found
-            bounds[cc + 1] = n_members
-            params[cc, 0] = r
-            params[cc, 1] = t
-            params[cc, 2] = p11
-            params[cc, 3] = p12
-            params[cc, 4] = p22
-            refitted_of[cc] = refitted_once
-        return OK, members[:n_members].copy(), bounds, params, refitted_of
-
-    @njit
-    def vote(x, y, cos, sin, rho_min, inv_step, n_rho):
-        # hough._vote_cells and _count in one pass: each (point, theta)
-        # vote's flat cell (-1 outside the rho range) and the cell counts.
-        n, n_theta = x.size, cos.size
-        flat = np.empty((n, n_theta), dtype=np.intp)
-        counts = np.zeros(n_rho * n_theta, dtype=np.int64)
-        for i in range(n):
-            for j in range(n_theta):
-                u = x[i] * cos[j]
-                u += y[i] * sin[j]
-                u -= rho_min
-                u *= inv_step
-                if u < 0.0 or u > n_rho:
-                    flat[i, j] = -1
+        rho0, theta0 = rho_centres[ci], thetas[cj]
+        r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
+        refitted_once = False
+        if refits <= 0 or n_voters < 2:
+            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
+                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
+            if n_found < 0:
+                return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
+        else:
+            n_found = n_voters
+            for k in range(refits):
+                start, length = longest_run(found, n_found, beams, max_gap)
+                for q in range(length):
+                    fit[q] = found[start + q]
+                if length < 2:
+                    ok = 0
                 else:
-                    b = min(int(u), n_rho - 1)
-                    f = b * n_theta + j
-                    flat[i, j] = f
-                    counts[f] += 1
-        return flat, counts
+                    ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
+                if ok < 0:
+                    return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
+                if ok == 0:  # no direction in the data: keep the last line
+                    if k == 0:
+                        n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
+                                               cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
+                                               limit, found)
+                        if n_found < 0:
+                            return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
+                    break
+                r, t, p11, p12, p22 = fr, ft, f11, f12, f22
+                refitted_once = True
+                n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, r, t, p11, p12, p22,
+                                     kind, threshold, per_metre, m2, limit, new)
+                if n_new < 0:
+                    return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
+                same = n_new == n_found
+                if same:
+                    for q in range(n_new):
+                        if new[q] != found[q]:
+                            same = False
+                            break
+                for q in range(n_new):
+                    found[q] = new[q]
+                n_found = n_new
+                if n_new < 2 or same:
+                    break
+        if n_found < min_points:
+            suppressed[best] = True
+            n_suppressed += 1
+            continue
+        removed = 0
+        for q in range(n_found):
+            i = found[q]
+            active[i] = False
+            for j in range(n_theta):
+                fl = flat[i, j]
+                if fl >= 0:
+                    acc[fl] -= 1
+                    removed += 1
+        n_active -= n_found
+        in_acc -= removed
+        n_votes += in_acc
+        one_spot = True
+        x0, y0 = x[found[0]], y[found[0]]
+        for q in range(1, n_found):
+            if x[found[q]] != x0 or y[found[q]] != y0:
+                one_spot = False
+                break
+        if one_spot:
+            n_degenerate += 1
+            continue
+        for q in range(n_found):
+            members[n_members + q] = found[q]
+        n_members += n_found
+        bounds[n_groups + 1] = n_members
+        params[n_groups, 0] = r
+        params[n_groups, 1] = t
+        params[n_groups, 2] = p11
+        params[n_groups, 3] = p12
+        params[n_groups, 4] = p22
+        refitted_of[n_groups] = refitted_once
+        cells[n_groups, 0] = ci
+        cells[n_groups, 1] = cj
+        votes[n_groups] = v
+        n_groups += 1
+    return (OK, members, bounds, params, refitted_of, cells, votes, n_groups, n_votes, n_suppressed,
+            n_degenerate)
 
-    return {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote}
+@njit
+def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, thetas, cell_l00, cell_l11,
+                  refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
+    # hough._extract_many (Hough by neighbourship): every cell's points
+    # with all points as candidates, each cell on its own; the numpy
+    # version batches the cells' refit rounds, with the same steps.
+    n = x.size
+    n_cells = cells.shape[0]
+    cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
+    cand = np.arange(n)
+    members = np.empty(n * max(n_cells, 1), dtype=np.intp)
+    bounds = np.zeros(n_cells + 1, dtype=np.intp)
+    params = np.empty((n_cells, 5))
+    refitted_of = np.zeros(n_cells, dtype=np.bool_)
+    found = np.empty(n, dtype=np.intp)
+    new = np.empty(n, dtype=np.intp)
+    fit = np.empty(n, dtype=np.intp)
+    n_members = 0
+    for cc in range(n_cells):
+        ci, cj = cells[cc, 0], cells[cc, 1]
+        target = ci * n_theta + cj
+        n_voters = 0
+        for i in range(n):
+            if flat[i, cj] == target:
+                found[n_voters] = i
+                n_voters += 1
+        rho0, theta0 = rho_centres[ci], thetas[cj]
+        r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
+        refitted_once = False
+        if refits <= 0 or n_voters < 2:
+            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
+                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
+            if n_found < 0:
+                return UNJUDGED, members, bounds, params, refitted_of
+        else:
+            n_found = n_voters
+            for k in range(refits):
+                start, length = longest_run(found, n_found, beams, max_gap)
+                for q in range(length):
+                    fit[q] = found[start + q]
+                if length < 2:
+                    ok = 0
+                else:
+                    ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
+                if ok < 0:
+                    return UNJUDGED, members, bounds, params, refitted_of
+                if ok == 0:
+                    if k == 0:
+                        n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
+                                               cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
+                                               limit, found)
+                        if n_found < 0:
+                            return UNJUDGED, members, bounds, params, refitted_of
+                    break
+                r, t, p11, p12, p22 = fr, ft, f11, f12, f22
+                refitted_once = True
+                n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, r, t, p11, p12, p22,
+                                     kind, threshold, per_metre, m2, limit, new)
+                if n_new < 0:
+                    return UNJUDGED, members, bounds, params, refitted_of
+                same = n_new == n_found
+                if same:
+                    for q in range(n_new):
+                        if new[q] != found[q]:
+                            same = False
+                            break
+                for q in range(n_new):
+                    found[q] = new[q]
+                n_found = n_new
+                if n_new < 2 or same:
+                    break
+        for q in range(n_found):
+            members[n_members + q] = found[q]
+        n_members += n_found
+        bounds[cc + 1] = n_members
+        params[cc, 0] = r
+        params[cc, 1] = t
+        params[cc, 2] = p11
+        params[cc, 3] = p12
+        params[cc, 4] = p22
+        refitted_of[cc] = refitted_once
+    return OK, members[:n_members].copy(), bounds, params, refitted_of
+
+@njit
+def vote(x, y, cos, sin, rho_min, inv_step, n_rho):
+    # hough._vote_cells and _count in one pass: each (point, theta)
+    # vote's flat cell (-1 outside the rho range) and the cell counts.
+    n, n_theta = x.size, cos.size
+    flat = np.empty((n, n_theta), dtype=np.intp)
+    counts = np.zeros(n_rho * n_theta, dtype=np.int64)
+    for i in range(n):
+        for j in range(n_theta):
+            u = x[i] * cos[j]
+            u += y[i] * sin[j]
+            u -= rho_min
+            u *= inv_step
+            if u < 0.0 or u > n_rho:
+                flat[i, j] = -1
+            else:
+                b = min(int(u), n_rho - 1)
+                f = b * n_theta + j
+                flat[i, j] = f
+                counts[f] += 1
+    return flat, counts
+
+
+#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
+KERNELS = {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote}

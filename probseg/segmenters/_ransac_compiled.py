@@ -18,194 +18,177 @@ Loading, switching off and the status codes: :mod:`probseg._compiled`.
 
 from __future__ import annotations
 
-import functools
-from typing import Any, Callable
-
+import numba
 import numpy as np
 
-from .. import _compiled
-from .._compiled import OK, UNJUDGED
+from .._compiled import EUCLIDEAN, MAHALANOBIS, RANSAC_MAX_FAILURES, RANSAC_TOO_FEW_POINTS, OK, UNJUDGED
 
-__all__ = ["OK", "UNJUDGED", "available", "kernels"]
+__all__ = ["KERNELS"]
 
-#: Gate kinds of the kernel.
-EUCLIDEAN = 0
-MAHALANOBIS = 1
-
-#: The stops, as _ransac names them.
-TOO_FEW_POINTS = 0
-MAX_FAILURES = 1
+njit = numba.njit(cache=True, nogil=True)
 
 
-def available() -> dict[str, Callable[..., Any]] | None:
-    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
-    return _compiled.load(kernels)
-
-
-@functools.lru_cache(maxsize=1)
-def kernels() -> dict[str, Callable[..., Any]]:
-    """The compiled kernels, built once per process."""
-    njit = _compiled.njit()
-
-    @njit
-    def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, window, batch_size,
-               kind, threshold, per_metre, m2, limit, coincident, eif_coincident):
-        # _ransac with refit=False. window < 0 means None. Returns
-        # (status, stop, member positions, group bounds, line params (G, 5),
-        # buf, pos, trials, degenerate).
-        n_sub = subset.size
-        X = np.empty(n_sub)
-        Y = np.empty(n_sub)
-        R = np.empty(n_sub)
-        for k in range(n_sub):
-            p = subset[k]
-            X[k], Y[k], R[k] = xy[p, 0], xy[p, 1], ranges[p]
-        alive = np.ones(n_sub, dtype=np.bool_)
-        idx = np.empty(n_sub, dtype=np.intp)
-        members = np.empty(n_sub, dtype=np.intp)
-        bounds = np.zeros(n_sub + 1, dtype=np.intp)
-        params = np.empty((n_sub, 5))
-        n_groups = 0
-        n_members = 0
-        trials = 0
-        n_degenerate = 0
+@njit
+def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, window, batch_size,
+           kind, threshold, per_metre, m2, limit, coincident, eif_coincident):
+    # _ransac with refit=False. window < 0 means None. Returns
+    # (status, stop, member positions, group bounds, line params (G, 5),
+    # buf, pos, trials, degenerate).
+    n_sub = subset.size
+    X = np.empty(n_sub)
+    Y = np.empty(n_sub)
+    R = np.empty(n_sub)
+    for k in range(n_sub):
+        p = subset[k]
+        X[k], Y[k], R[k] = xy[p, 0], xy[p, 1], ranges[p]
+    alive = np.ones(n_sub, dtype=np.bool_)
+    idx = np.empty(n_sub, dtype=np.intp)
+    members = np.empty(n_sub, dtype=np.intp)
+    bounds = np.zeros(n_sub + 1, dtype=np.intp)
+    params = np.empty((n_sub, 5))
+    n_groups = 0
+    n_members = 0
+    trials = 0
+    n_degenerate = 0
+    failures = 0
+    batch = batch_size
+    accept = np.empty(n_sub, dtype=np.bool_)
+    m = 0
+    changed = True
+    while True:
+        if changed:
+            m = 0
+            for k in range(n_sub):
+                if alive[k]:
+                    idx[m] = k
+                    m += 1
+            changed = False
+        if m <= min_points:
+            return (OK, RANSAC_TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos, trials, n_degenerate)
+        if failures >= max_failures:
+            return (OK, RANSAC_MAX_FAILURES, members, bounds, params, n_groups, buf, pos, trials, n_degenerate)
+        B = min(batch, max_failures - failures)
+        # _UniformStream.peek(B): the same draws from the generator.
+        have = buf.shape[0] - pos
+        if have == 0:
+            buf = rng.random((B, 2))
+            pos = 0
+        elif have < B:
+            fresh = rng.random((B - have, 2))
+            nb = np.empty((B, 2))
+            nb[:have] = buf[pos:]
+            nb[have:] = fresh
+            buf = nb
+            pos = 0
+        hit = -1
+        deg_seen = 0
+        hit_c = hit_s = hit_rho = 0.0
+        C00 = C01 = C11 = 0.0
+        for t in range(B):
+            u0, u1 = buf[pos + t, 0], buf[pos + t, 1]
+            i = min(int(u0 * m), m - 1)
+            if window < 0:
+                lo = 0
+                count = m - 1
+            else:
+                lo = max(i - window, 0)
+                count = min(i + window, m - 1) - lo
+            j = lo + min(int(u1 * count), count - 1)
+            if j >= i:
+                j += 1
+            px, py, qx, qy = X[idx[i]], Y[idx[i]], X[idx[j]], Y[idx[j]]
+            dx, dy = qx - px, qy - py
+            length = np.hypot(dx, dy)
+            scale = max(max(abs(px), abs(py)), max(abs(qx), abs(qy)))
+            if length <= coincident * scale:
+                deg_seen += 1
+                continue
+            c, s = -dy / length, dx / length
+            rho = px * c + py * s
+            sign = -1.0 if rho < 0.0 else 1.0
+            c, s, rho = c * sign, s * sign, rho * sign
+            l00 = l01 = l11 = 0.0
+            if kind == MAHALANOBIS:
+                # fitting._two_point_lines for this pair.
+                pp, qq = subset[idx[i]], subset[idx[j]]
+                ex, ey = qx - px, qy - py
+                L2 = ex * ex + ey * ey
+                sc = max(max(abs(px), abs(py)), max(abs(qx), abs(qy)))
+                if not L2 > (eif_coincident * sc) ** 2:
+                    return (UNJUDGED, RANSAC_TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos, trials,
+                            n_degenerate)
+                th = np.arctan2(ex, -ey)
+                tc, ts = np.cos(th), np.sin(th)
+                trho = px * tc + py * ts
+                if trho < 0:
+                    tc, ts = -tc, -ts
+                up = -px * ts + py * tc
+                uq = -qx * ts + qy * tc
+                cc, cs, ss = tc * tc, tc * ts, ts * ts
+                Rp = c4[pp, 0] * cc + (c4[pp, 1] + c4[pp, 2]) * cs + c4[pp, 3] * ss
+                Rq = c4[qq, 0] * cc + (c4[qq, 1] + c4[qq, 2]) * cs + c4[qq, 3] * ss
+                l00 = (Rq * up * up + Rp * uq * uq) / L2
+                l01 = (Rq * up + Rp * uq) / L2
+                l11 = (Rp + Rq) / L2
+            n_in = 0
+            cc2, cs2, ss2 = c * c, c * s, s * s
+            for q in range(m):
+                k = idx[q]
+                d = c * X[k] + s * Y[k] - rho
+                if kind == EUCLIDEAN:
+                    if d != d:
+                        return (UNJUDGED, RANSAC_TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos,
+                                trials, n_degenerate)
+                    lim = threshold + per_metre * R[k] if per_metre != 0.0 else threshold
+                    ok = abs(d) <= lim
+                else:
+                    p = subset[k]
+                    var = c4[p, 0] * cc2 + 2.0 * c4[p, 1] * cs2 + c4[p, 3] * ss2
+                    h1 = Y[k] * c - X[k] * s
+                    var = var + (l00 - 2.0 * l01 * h1 + l11 * h1 * h1)
+                    vm = var + m2
+                    if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
+                        return (UNJUDGED, RANSAC_TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos,
+                                trials, n_degenerate)
+                    ok = d * d / vm <= limit
+                accept[q] = ok
+                if ok:
+                    n_in += 1
+            if n_in > min_points:
+                hit = t
+                hit_c, hit_s, hit_rho = c, s, rho
+                C00, C01, C11 = l00, l01, l11
+                break
+        if hit < 0:
+            pos += B
+            trials += B
+            n_degenerate += deg_seen
+            failures += B
+            batch = min(2 * batch, 1 << 12)
+            continue
+        pos += hit + 1
+        trials += hit + 1
+        n_degenerate += deg_seen
+        for q in range(m):
+            if accept[q]:
+                k = idx[q]
+                alive[k] = False
+                members[n_members] = subset[k]
+                n_members += 1
+        bounds[n_groups + 1] = n_members
+        params[n_groups, 0] = hit_rho
+        theta = np.arctan2(hit_s, hit_c)
+        if theta <= -np.pi:
+            theta = np.pi
+        params[n_groups, 1] = theta
+        params[n_groups, 2] = C00
+        params[n_groups, 3] = C01
+        params[n_groups, 4] = C11
+        n_groups += 1
+        changed = True
         failures = 0
         batch = batch_size
-        accept = np.empty(n_sub, dtype=np.bool_)
-        m = 0
-        changed = True
-        while True:
-            if changed:
-                m = 0
-                for k in range(n_sub):
-                    if alive[k]:
-                        idx[m] = k
-                        m += 1
-                changed = False
-            if m <= min_points:
-                return (OK, TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos, trials, n_degenerate)
-            if failures >= max_failures:
-                return (OK, MAX_FAILURES, members, bounds, params, n_groups, buf, pos, trials, n_degenerate)
-            B = min(batch, max_failures - failures)
-            # _UniformStream.peek(B): the same draws from the generator.
-            have = buf.shape[0] - pos
-            if have == 0:
-                buf = rng.random((B, 2))
-                pos = 0
-            elif have < B:
-                fresh = rng.random((B - have, 2))
-                nb = np.empty((B, 2))
-                nb[:have] = buf[pos:]
-                nb[have:] = fresh
-                buf = nb
-                pos = 0
-            hit = -1
-            deg_seen = 0
-            hit_c = hit_s = hit_rho = 0.0
-            C00 = C01 = C11 = 0.0
-            for t in range(B):
-                u0, u1 = buf[pos + t, 0], buf[pos + t, 1]
-                i = min(int(u0 * m), m - 1)
-                if window < 0:
-                    lo = 0
-                    count = m - 1
-                else:
-                    lo = max(i - window, 0)
-                    count = min(i + window, m - 1) - lo
-                j = lo + min(int(u1 * count), count - 1)
-                if j >= i:
-                    j += 1
-                px, py, qx, qy = X[idx[i]], Y[idx[i]], X[idx[j]], Y[idx[j]]
-                dx, dy = qx - px, qy - py
-                length = np.hypot(dx, dy)
-                scale = max(max(abs(px), abs(py)), max(abs(qx), abs(qy)))
-                if length <= coincident * scale:
-                    deg_seen += 1
-                    continue
-                c, s = -dy / length, dx / length
-                rho = px * c + py * s
-                sign = -1.0 if rho < 0.0 else 1.0
-                c, s, rho = c * sign, s * sign, rho * sign
-                l00 = l01 = l11 = 0.0
-                if kind == MAHALANOBIS:
-                    # fitting._two_point_lines for this pair.
-                    pp, qq = subset[idx[i]], subset[idx[j]]
-                    ex, ey = qx - px, qy - py
-                    L2 = ex * ex + ey * ey
-                    sc = max(max(abs(px), abs(py)), max(abs(qx), abs(qy)))
-                    if not L2 > (eif_coincident * sc) ** 2:
-                        return (UNJUDGED, TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos, trials,
-                                n_degenerate)
-                    th = np.arctan2(ex, -ey)
-                    tc, ts = np.cos(th), np.sin(th)
-                    trho = px * tc + py * ts
-                    if trho < 0:
-                        tc, ts = -tc, -ts
-                    up = -px * ts + py * tc
-                    uq = -qx * ts + qy * tc
-                    cc, cs, ss = tc * tc, tc * ts, ts * ts
-                    Rp = c4[pp, 0] * cc + (c4[pp, 1] + c4[pp, 2]) * cs + c4[pp, 3] * ss
-                    Rq = c4[qq, 0] * cc + (c4[qq, 1] + c4[qq, 2]) * cs + c4[qq, 3] * ss
-                    l00 = (Rq * up * up + Rp * uq * uq) / L2
-                    l01 = (Rq * up + Rp * uq) / L2
-                    l11 = (Rp + Rq) / L2
-                n_in = 0
-                cc2, cs2, ss2 = c * c, c * s, s * s
-                for q in range(m):
-                    k = idx[q]
-                    d = c * X[k] + s * Y[k] - rho
-                    if kind == EUCLIDEAN:
-                        if d != d:
-                            return (UNJUDGED, TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos,
-                                    trials, n_degenerate)
-                        lim = threshold + per_metre * R[k] if per_metre != 0.0 else threshold
-                        ok = abs(d) <= lim
-                    else:
-                        p = subset[k]
-                        var = c4[p, 0] * cc2 + 2.0 * c4[p, 1] * cs2 + c4[p, 3] * ss2
-                        h1 = Y[k] * c - X[k] * s
-                        var = var + (l00 - 2.0 * l01 * h1 + l11 * h1 * h1)
-                        vm = var + m2
-                        if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
-                            return (UNJUDGED, TOO_FEW_POINTS, members, bounds, params, n_groups, buf, pos,
-                                    trials, n_degenerate)
-                        ok = d * d / vm <= limit
-                    accept[q] = ok
-                    if ok:
-                        n_in += 1
-                if n_in > min_points:
-                    hit = t
-                    hit_c, hit_s, hit_rho = c, s, rho
-                    C00, C01, C11 = l00, l01, l11
-                    break
-            if hit < 0:
-                pos += B
-                trials += B
-                n_degenerate += deg_seen
-                failures += B
-                batch = min(2 * batch, 1 << 12)
-                continue
-            pos += hit + 1
-            trials += hit + 1
-            n_degenerate += deg_seen
-            for q in range(m):
-                if accept[q]:
-                    k = idx[q]
-                    alive[k] = False
-                    members[n_members] = subset[k]
-                    n_members += 1
-            bounds[n_groups + 1] = n_members
-            params[n_groups, 0] = hit_rho
-            theta = np.arctan2(hit_s, hit_c)
-            if theta <= -np.pi:
-                theta = np.pi
-            params[n_groups, 1] = theta
-            params[n_groups, 2] = C00
-            params[n_groups, 3] = C01
-            params[n_groups, 4] = C11
-            n_groups += 1
-            changed = True
-            failures = 0
-            batch = batch_size
 
-    return {"ransac": ransac}
+
+#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
+KERNELS = {"ransac": ransac}

@@ -17,214 +17,205 @@ status codes: :mod:`probseg._compiled`.
 
 from __future__ import annotations
 
-import functools
-from typing import Any, Callable
-
+import numba
 import numpy as np
 
-from .. import _compiled
 from .._compiled import OK, UNJUDGED
 
-__all__ = ["OK", "UNJUDGED", "available", "kernels"]
+__all__ = ["KERNELS"]
+
+njit = numba.njit(cache=True, nogil=True)
 
 
-def available() -> dict[str, Callable[..., Any]] | None:
-    """The kernels, or None (switched off, or no numba: see :mod:`probseg._compiled`)."""
-    return _compiled.load(kernels)
-
-
-@functools.lru_cache(maxsize=1)
-def kernels() -> dict[str, Callable[..., Any]]:
-    """The compiled kernels, built once per process."""
-    njit = _compiled.njit()
-
-    @njit
-    def split_euclidean(x, y, ranges, first, last, threshold, per_metre, coincident_tol):
-        # Mirrors split_merge._split_each: an explicit stack, the farthest
-        # rejected point of an interval splits it.
-        found = np.empty(x.size, dtype=np.intp)
-        n_found = 0
-        stack_a = np.empty(x.size + first.size, dtype=np.intp)
-        stack_b = np.empty(x.size + first.size, dtype=np.intp)
-        top = 0
-        # The numpy version pops the last interval first; the vertices do not
-        # depend on the order, they are sorted at the end.
-        for k in range(first.size):
-            stack_a[top] = first[k]
-            stack_b[top] = last[k]
-            top += 1
-        while top > 0:
-            top -= 1
-            a = stack_a[top]
-            b = stack_b[top]
-            if b - a < 2:
-                continue
-            xa, ya, xb, yb = x[a], y[a], x[b], y[b]
-            length = np.hypot(xb - xa, yb - ya)
-            scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
-            best = -1.0
-            v = -1
-            if length <= coincident_tol * scale:
-                for i in range(a + 1, b):
-                    dist = np.hypot(x[i] - xa, y[i] - ya)
-                    if dist != 0.0 and dist > best:
-                        best = dist
-                        v = i
-            else:
-                nx, ny = (ya - yb) / length, (xb - xa) / length
-                off = xa * nx + ya * ny
-                for i in range(a + 1, b):
-                    dist = abs(x[i] * nx + y[i] * ny - off)
-                    if dist != dist:
-                        return found[:0], UNJUDGED
-                    limit = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
-                    if not dist <= limit and dist > best:
-                        best = dist
-                        v = i
-            if v < 0:
-                continue
-            found[n_found] = v
-            n_found += 1
-            stack_a[top] = v
-            stack_b[top] = b
-            top += 1
-            stack_a[top] = a
-            stack_b[top] = v
-            top += 1
-        out = np.sort(found[:n_found])
-        return out, OK
-
-    @njit
-    def split_mahalanobis(x, y, cxx, cxy, cyy, first, last, m2, limits, coincident_tol):
-        # Mirrors split_merge._split_levels with the two-point EIF chord of
-        # _two_point_lines: same formulas, same order of operations.
-        found = np.empty(x.size, dtype=np.intp)
-        n_found = 0
-        stack_a = np.empty(x.size + first.size, dtype=np.intp)
-        stack_b = np.empty(x.size + first.size, dtype=np.intp)
-        top = 0
-        for k in range(first.size):
-            stack_a[top] = first[k]
-            stack_b[top] = last[k]
-            top += 1
-        while top > 0:
-            top -= 1
-            a = stack_a[top]
-            b = stack_b[top]
-            if b - a < 2:
-                continue
-            xa, ya, xb, yb = x[a], y[a], x[b], y[b]
-            length = np.hypot(xb - xa, yb - ya)
-            scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
-            best = -1.0
-            v = -1
-            if length <= coincident_tol * scale:
-                for i in range(a + 1, b):
-                    dist = np.hypot(x[i] - xa, y[i] - ya)
-                    if dist != 0.0 and dist > best:
-                        best = dist
-                        v = i
-            else:
-                theta = np.arctan2(xb - xa, ya - yb)
-                c, s = np.cos(theta), np.sin(theta)
-                rho = xa * c + ya * s
-                if rho < 0.0:
-                    rho, c, s = -rho, -c, -s
-                Ra = cxx[a] * c * c + 2.0 * cxy[a] * c * s + cyy[a] * s * s
-                Rb = cxx[b] * c * c + 2.0 * cxy[b] * c * s + cyy[b] * s * s
-                ua, ub = ya * c - xa * s, yb * c - xb * s
-                L2 = (ub - ua) ** 2
-                c00 = (Rb * ua * ua + Ra * ub * ub) / L2
-                c01 = (Rb * ua + Ra * ub) / L2
-                c11 = (Ra + Rb) / L2
-                limit = limits[b - a - 1]
-                for i in range(a + 1, b):
-                    d = x[i] * c + y[i] * s - rho
-                    h1 = y[i] * c - x[i] * s
-                    var = (cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
-                           + (c00 - 2.0 * c01 * h1 + c11 * h1 * h1))
-                    vm = var + m2
-                    if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
-                        return found[:0], UNJUDGED
-                    d2 = d * d / vm
-                    dist = abs(d)
-                    if not d2 <= limit and dist > best:
-                        best = dist
-                        v = i
-            if v < 0:
-                continue
-            found[n_found] = v
-            n_found += 1
-            stack_a[top] = v
-            stack_b[top] = b
-            top += 1
-            stack_a[top] = a
-            stack_b[top] = v
-            top += 1
-        out = np.sort(found[:n_found])
-        return out, OK
-
-    @njit
-    def mne(x, y, a, b):
-        # split_merge._mne: e = max |cross| / D, then e / D; 0 without
-        # interior points, inf for a zero-length chord with a point off it.
-        xa, ya = x[a], y[a]
-        dx, dy = x[b] - xa, y[b] - ya
-        D = np.hypot(dx, dy)
+@njit
+def split_euclidean(x, y, ranges, first, last, threshold, per_metre, coincident_tol):
+    # Mirrors split_merge._split_each: an explicit stack, the farthest
+    # rejected point of an interval splits it.
+    found = np.empty(x.size, dtype=np.intp)
+    n_found = 0
+    stack_a = np.empty(x.size + first.size, dtype=np.intp)
+    stack_b = np.empty(x.size + first.size, dtype=np.intp)
+    top = 0
+    # The numpy version pops the last interval first; the vertices do not
+    # depend on the order, they are sorted at the end.
+    for k in range(first.size):
+        stack_a[top] = first[k]
+        stack_b[top] = last[k]
+        top += 1
+    while top > 0:
+        top -= 1
+        a = stack_a[top]
+        b = stack_b[top]
         if b - a < 2:
-            return 0.0
-        e = 0.0
-        if D == 0.0:
+            continue
+        xa, ya, xb, yb = x[a], y[a], x[b], y[b]
+        length = np.hypot(xb - xa, yb - ya)
+        scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
+        best = -1.0
+        v = -1
+        if length <= coincident_tol * scale:
             for i in range(a + 1, b):
-                if np.hypot(x[i] - xa, y[i] - ya) > 0.0:
-                    return np.inf
-            return 0.0
+                dist = np.hypot(x[i] - xa, y[i] - ya)
+                if dist != 0.0 and dist > best:
+                    best = dist
+                    v = i
+        else:
+            nx, ny = (ya - yb) / length, (xb - xa) / length
+            off = xa * nx + ya * ny
+            for i in range(a + 1, b):
+                dist = abs(x[i] * nx + y[i] * ny - off)
+                if dist != dist:
+                    return found[:0], UNJUDGED
+                limit = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
+                if not dist <= limit and dist > best:
+                    best = dist
+                    v = i
+        if v < 0:
+            continue
+        found[n_found] = v
+        n_found += 1
+        stack_a[top] = v
+        stack_b[top] = b
+        top += 1
+        stack_a[top] = a
+        stack_b[top] = v
+        top += 1
+    out = np.sort(found[:n_found])
+    return out, OK
+
+@njit
+def split_mahalanobis(x, y, cxx, cxy, cyy, first, last, m2, limits, coincident_tol):
+    # Mirrors split_merge._split_levels with the two-point EIF chord of
+    # _two_point_lines: same formulas, same order of operations.
+    found = np.empty(x.size, dtype=np.intp)
+    n_found = 0
+    stack_a = np.empty(x.size + first.size, dtype=np.intp)
+    stack_b = np.empty(x.size + first.size, dtype=np.intp)
+    top = 0
+    for k in range(first.size):
+        stack_a[top] = first[k]
+        stack_b[top] = last[k]
+        top += 1
+    while top > 0:
+        top -= 1
+        a = stack_a[top]
+        b = stack_b[top]
+        if b - a < 2:
+            continue
+        xa, ya, xb, yb = x[a], y[a], x[b], y[b]
+        length = np.hypot(xb - xa, yb - ya)
+        scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
+        best = -1.0
+        v = -1
+        if length <= coincident_tol * scale:
+            for i in range(a + 1, b):
+                dist = np.hypot(x[i] - xa, y[i] - ya)
+                if dist != 0.0 and dist > best:
+                    best = dist
+                    v = i
+        else:
+            theta = np.arctan2(xb - xa, ya - yb)
+            c, s = np.cos(theta), np.sin(theta)
+            rho = xa * c + ya * s
+            if rho < 0.0:
+                rho, c, s = -rho, -c, -s
+            Ra = cxx[a] * c * c + 2.0 * cxy[a] * c * s + cyy[a] * s * s
+            Rb = cxx[b] * c * c + 2.0 * cxy[b] * c * s + cyy[b] * s * s
+            ua, ub = ya * c - xa * s, yb * c - xb * s
+            L2 = (ub - ua) ** 2
+            c00 = (Rb * ua * ua + Ra * ub * ub) / L2
+            c01 = (Rb * ua + Ra * ub) / L2
+            c11 = (Ra + Rb) / L2
+            limit = limits[b - a - 1]
+            for i in range(a + 1, b):
+                d = x[i] * c + y[i] * s - rho
+                h1 = y[i] * c - x[i] * s
+                var = (cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
+                       + (c00 - 2.0 * c01 * h1 + c11 * h1 * h1))
+                vm = var + m2
+                if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
+                    return found[:0], UNJUDGED
+                d2 = d * d / vm
+                dist = abs(d)
+                if not d2 <= limit and dist > best:
+                    best = dist
+                    v = i
+        if v < 0:
+            continue
+        found[n_found] = v
+        n_found += 1
+        stack_a[top] = v
+        stack_b[top] = b
+        top += 1
+        stack_a[top] = a
+        stack_b[top] = v
+        top += 1
+    out = np.sort(found[:n_found])
+    return out, OK
+
+@njit
+def mne(x, y, a, b):
+    # split_merge._mne: e = max |cross| / D, then e / D; 0 without
+    # interior points, inf for a zero-length chord with a point off it.
+    xa, ya = x[a], y[a]
+    dx, dy = x[b] - xa, y[b] - ya
+    D = np.hypot(dx, dy)
+    if b - a < 2:
+        return 0.0
+    e = 0.0
+    if D == 0.0:
         for i in range(a + 1, b):
-            dist = abs((x[i] - xa) * dy - (y[i] - ya) * dx) / D
-            if dist > e:
-                e = dist
-        return e / D
+            if np.hypot(x[i] - xa, y[i] - ya) > 0.0:
+                return np.inf
+        return 0.0
+    for i in range(a + 1, b):
+        dist = abs((x[i] - xa) * dy - (y[i] - ya) * dx) / D
+        if dist > e:
+            e = dist
+    return e / D
 
-    @njit
-    def merge_mne(x, y, vertices):
-        # split_merge._merge_mne: the pair with the largest positive
-        # max(MNE_left, MNE_right) - MNE_merged merges first (eq. 47).
-        V = vertices.copy()
-        n = V.size
-        if n < 3:
-            return V
-        single = np.empty(n - 1)
-        for i in range(n - 1):
-            single[i] = mne(x, y, V[i], V[i + 1])
-        double = np.empty(n - 2)
-        for i in range(n - 2):
-            double[i] = mne(x, y, V[i], V[i + 2])
-        m = n
-        while m >= 3:
-            best = -np.inf
-            k = -1
-            for i in range(m - 2):
-                diff = max(single[i], single[i + 1]) - double[i]
-                if diff != diff:  # inf - inf: the merge fixes nothing
-                    diff = -np.inf
-                if diff > best:
-                    best = diff
-                    k = i
-            if not best > 0.0:
-                break
-            # Erase vertex k + 1; segment k becomes the merged one.
-            for j in range(k + 1, m - 1):
-                V[j] = V[j + 1]
-            single[k] = double[k]
-            for j in range(k + 1, m - 2):
-                single[j] = single[j + 1]
-            for j in range(k, m - 3):
-                double[j] = double[j + 1]
-            m -= 1
-            for j in (k - 1, k):
-                if 0 <= j < m - 2:
-                    double[j] = mne(x, y, V[j], V[j + 2])
-        return V[:m].copy()
+@njit
+def merge_mne(x, y, vertices):
+    # split_merge._merge_mne: the pair with the largest positive
+    # max(MNE_left, MNE_right) - MNE_merged merges first (eq. 47).
+    V = vertices.copy()
+    n = V.size
+    if n < 3:
+        return V
+    single = np.empty(n - 1)
+    for i in range(n - 1):
+        single[i] = mne(x, y, V[i], V[i + 1])
+    double = np.empty(n - 2)
+    for i in range(n - 2):
+        double[i] = mne(x, y, V[i], V[i + 2])
+    m = n
+    while m >= 3:
+        best = -np.inf
+        k = -1
+        for i in range(m - 2):
+            diff = max(single[i], single[i + 1]) - double[i]
+            if diff != diff:  # inf - inf: the merge fixes nothing
+                diff = -np.inf
+            if diff > best:
+                best = diff
+                k = i
+        if not best > 0.0:
+            break
+        # Erase vertex k + 1; segment k becomes the merged one.
+        for j in range(k + 1, m - 1):
+            V[j] = V[j + 1]
+        single[k] = double[k]
+        for j in range(k + 1, m - 2):
+            single[j] = single[j + 1]
+        for j in range(k, m - 3):
+            double[j] = double[j + 1]
+        m -= 1
+        for j in (k - 1, k):
+            if 0 <= j < m - 2:
+                double[j] = mne(x, y, V[j], V[j + 2])
+    return V[:m].copy()
 
-    return {"split_euclidean": split_euclidean, "split_mahalanobis": split_mahalanobis,
+
+#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
+KERNELS = {"split_euclidean": split_euclidean, "split_mahalanobis": split_mahalanobis,
             "merge_mne": merge_mne}

@@ -41,7 +41,7 @@ from ..fitting import _TLS_EPS, _tls_trusted, _trusted_points, fit_line_tls
 from ..gating import EuclideanGate, Gate, MahalanobisGate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
-from . import _hough_compiled
+from .. import _compiled
 from .base import Grouping, PointGroup
 
 __all__ = [
@@ -261,7 +261,7 @@ class _HoughCommon:
         grid = hough_grid(self.rho_step, self.theta_step, _accumulator_r_max(self.r_max, points))
         n_rho, n_theta = grid.shape
         diagnostics = _empty_diagnostics(grid)
-        k = _hough_compiled.available()
+        k = _compiled.kernels("hough")
         if k is not None and len(points):
             flat, acc = k["vote"](np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1]),
                                   grid.cos, grid.sin, float(grid.rho_edges[0]), 1.0 / grid.rho_step, n_rho)
@@ -656,14 +656,14 @@ class HoughRevote(_HoughCommon):
 
     def _revote_compiled(self, points: ScanPoints, gate: Gate, trusted: bool, grid: HoughGrid,
                          flat: np.ndarray, acc: np.ndarray) -> tuple[Any, ...] | None:
-        """The revote loop of :meth:`groups` compiled (:mod:`._hough_compiled`), or None.
+        """The revote loop of :meth:`groups` compiled (:mod:`probseg.segmenters._hough_compiled`), or None.
 
         None (take the numpy loop) for a gate other than the two built-in
         ones, for points that did not pass the fits' input checks, and where
         the kernel met a value it cannot judge; the numpy loop then raises
         the error that names it.
         """
-        k = _hough_compiled.available()
+        k = _compiled.kernels("hough")
         kernel_gate = _kernel_gate(gate)
         if k is None or not trusted or kernel_gate is None:
             return None
@@ -672,7 +672,7 @@ class HoughRevote(_HoughCommon):
                           grid.rho_centres, grid.thetas, float(cell_cov[0, 0]), float(cell_cov[1, 1]),
                           int(self.min_points), int(self.refits), int(self.max_invalids + 1), *kernel_gate, _TLS_EPS)
         status, members, bounds, params, refitted, cells, votes, n_groups, n_votes, n_suppressed, n_degenerate = out
-        if status != _hough_compiled.OK:
+        if status != _compiled.OK:
             return None
         groups, lines = _kernel_groups(members, bounds, params, refitted, n_groups, cell_cov)
         cell_list = [(int(i), int(j)) for i, j in cells[:n_groups].tolist()]
@@ -682,9 +682,9 @@ class HoughRevote(_HoughCommon):
 def _kernel_gate(gate: Gate) -> tuple[int, float, float, float, float] | None:
     """``(kind, threshold, per_metre, model_sigma^2, chi2 limit)`` for the kernels; None for other gates."""
     if type(gate) is EuclideanGate:
-        return _hough_compiled.EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
+        return _compiled.EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
     if type(gate) is MahalanobisGate:
-        return _hough_compiled.MAHALANOBIS, 0.0, 0.0, float(gate.model_sigma) ** 2, float(gate.threshold(1))
+        return _compiled.MAHALANOBIS, 0.0, 0.0, float(gate.model_sigma) ** 2, float(gate.threshold(1))
     return None
 
 
@@ -823,13 +823,15 @@ class HoughNeighbour(_HoughCommon):
 
     def _extract_cells(self, points: ScanPoints, gate: Gate, trusted: bool, grid: HoughGrid, flat: np.ndarray,
                        cells: list[tuple[int, int]]) -> list[tuple[np.ndarray, Line]]:
-        """Every cluster maximum's points and line: compiled (:mod:`._hough_compiled`) or :func:`_extract_many`.
+        """Every cluster maximum's points and line, compiled or by :func:`_extract_many`.
+
+        The kernel is in :mod:`probseg.segmenters._hough_compiled`.
 
         The numpy version runs for other gates, for points that did not pass
         the fits' input checks, and where the kernel met a value it cannot
         judge (it then raises the error that names it).
         """
-        k = _hough_compiled.available()
+        k = _compiled.kernels("hough")
         kernel_gate = _kernel_gate(gate)
         if k is not None and trusted and kernel_gate is not None and cells and len(points):
             cell_cov = grid.cell_covariance()
@@ -838,7 +840,7 @@ class HoughNeighbour(_HoughCommon):
                 np.asarray(cells, dtype=np.intp).reshape(-1, 2), grid.rho_centres, grid.thetas,
                 float(cell_cov[0, 0]), float(cell_cov[1, 1]), int(self.refits), int(self.max_invalids + 1),
                 *kernel_gate, _TLS_EPS)
-            if status == _hough_compiled.OK:
+            if status == _compiled.OK:
                 return list(zip(*_kernel_groups(members, bounds, params, refitted, len(cells), cell_cov)))
         n_theta = grid.shape[1]
         voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]

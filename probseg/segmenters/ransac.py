@@ -29,7 +29,7 @@ from ..fitting import _trusted_points, _two_point_lines, fit_line_tls, two_point
 from ..gating import EuclideanGate, Gate, MahalanobisGate
 from ..gaussian import ScanPoints
 from ..geometry import Line
-from . import _ransac_compiled
+from .. import _compiled
 from .base import Grouping, PointGroup, as_generator
 from .split_merge import split_polyline
 
@@ -260,7 +260,7 @@ def _ransac_compiled_run(
     points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
     window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters,
 ) -> tuple[list[tuple[np.ndarray, Line]], str] | None:
-    """:func:`_ransac` compiled (:mod:`._ransac_compiled`), or None to run the numpy loop.
+    """:func:`_ransac` compiled (:mod:`probseg.segmenters._ransac_compiled`), or None to run the numpy loop.
 
     None without ``refit``'s kernel, for gates other than the two built-in
     ones, for covariances that did not pass the fits' checks (Mahalanobis),
@@ -268,13 +268,13 @@ def _ransac_compiled_run(
     stream are then put back as they were, and the numpy loop raises the
     error that names the value.
     """
-    k = _ransac_compiled.available()
+    k = _compiled.kernels("ransac")
     if k is None or refit or not subset.size:
         return None
     if type(gate) is EuclideanGate:
-        kind, threshold, per_metre, m2, limit = _ransac_compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
+        kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
     elif type(gate) is MahalanobisGate and _trusted_points(points.xy, points.cov):
-        kind, threshold, per_metre = _ransac_compiled.MAHALANOBIS, 0.0, 0.0
+        kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
         m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(1))
     else:
         return None
@@ -286,7 +286,7 @@ def _ransac_compiled_run(
                       int(min_points), -1 if window is None else int(window), int(batch_size), kind,
                       float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps))
     status, stop, members, bounds, params, n_groups, buf, pos, trials, degenerate = out
-    if status != _ransac_compiled.OK:
+    if status != _compiled.OK:
         rng.bit_generator.state = state
         return None
     stream.buf, stream.pos = buf, int(pos)
@@ -297,7 +297,7 @@ def _ransac_compiled_run(
     for g in range(n_groups):
         rho, theta, c00, c01, c11 = params[g].tolist()
         found.append((members[b[g]:b[g + 1]].copy(), Line(rho, theta, np.array([[c00, c01], [c01, c11]]))))
-    return found, ("too_few_points" if stop == _ransac_compiled.TOO_FEW_POINTS else "max_failures")
+    return found, ("too_few_points" if stop == _compiled.RANSAC_TOO_FEW_POINTS else "max_failures")
 
 
 def _refit(

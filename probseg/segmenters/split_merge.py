@@ -31,7 +31,7 @@ from ..errors import ConfigError, InvalidInputError
 from ..gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, sidak_alpha
 from ..gaussian import ScanPoints
 from ..geometry import angle_difference
-from . import _split_merge_compiled as _compiled
+from .. import _compiled
 from .base import Grouping, PointGroup
 
 __all__ = ["SplitMerge", "split_polyline", "split_intervals", "merge_mne", "merge_angle", "maximum_normalized_error"]
@@ -176,7 +176,7 @@ def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> n
 def _split(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray:
     """Split intervals: compiled for the built-in gates, else level by level or one by one.
 
-    The compiled kernels (:mod:`._split_merge_compiled`) find the same
+    The compiled kernels (:mod:`probseg.segmenters._split_merge_compiled`) find the same
     vertices as the numpy paths below. Of those, measured on 40 csail scans:
     level by level cuts a Mahalanobis Split & Merge from 3.9 to 3.0 ms per
     scan (its many variance computations batch well), but slows a Euclidean
@@ -197,7 +197,7 @@ def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) 
     None also when the kernel met a value it cannot judge (a NaN residual, a
     non-positive variance): the numpy path then raises the error that names it.
     """
-    k = _compiled.available()
+    k = _compiled.kernels("split_merge")
     if k is None or not first.size:
         return None
     a = np.ascontiguousarray(first, dtype=np.intp)
@@ -498,7 +498,7 @@ def merge_mne(points: ScanPoints, vertices: Any) -> tuple[np.ndarray, list[tuple
 def _merge_mne(P: _Cache, vertices: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
     if vertices.size < 3:
         return vertices, []
-    k = _compiled.available()
+    k = _compiled.kernels("split_merge")
     if k is not None:
         merged = k["merge_mne"](P.x, P.y, np.ascontiguousarray(vertices, dtype=np.intp))
         return _with_merged(vertices, merged.tolist())
