@@ -126,32 +126,47 @@ def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
     return lo, hi, trimmed[:n_trimmed]
 
 @njit
+def largest_coordinate(xy, flat):
+    # np.abs(P).max() over all groups' members: the scale of the coincidence tests.
+    big = 0.0
+    for q in range(flat.size):
+        p = flat[q]
+        big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+    return big
+
+
+@njit
+def group_scatter(xy, flat, a, b):
+    # n, the mean and the scatter about it of members flat[a:b], summed in
+    # order as np.add.reduceat sums them.
+    n = float(b - a)
+    sx = sy = 0.0
+    for q in range(a, b):
+        sx += xy[flat[q], 0]
+        sy += xy[flat[q], 1]
+    mx, my = sx / n, sy / n
+    sxx = sxy = syy = 0.0
+    for q in range(a, b):
+        qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+        sxx += qx * qx
+        sxy += qx * qy
+        syy += qy * qy
+    return n, mx, my, sxx, sxy, syy
+
+
+@njit
 def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
     # _residual_sums: each group's sum of d^2 / (n^T S n + m2) about its
     # TLS line (_tls_lines' formulas); 0 for an empty group, inf for a
     # group without a line (its NaN residuals fail the variance test).
     G = bounds.size - 1
     T = np.zeros(G)
-    big = 0.0  # np.abs(P).max() over all groups' members, as _tls_lines takes it
-    for q in range(flat.size):
-        p = flat[q]
-        big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+    big = largest_coordinate(xy, flat)
     for g in range(G):
         a, b = bounds[g], bounds[g + 1]
         if b == a:
             continue
-        n = float(b - a)
-        sx = sy = 0.0
-        for q in range(a, b):
-            sx += xy[flat[q], 0]
-            sy += xy[flat[q], 1]
-        mx, my = sx / n, sy / n
-        sxx = sxy = syy = 0.0
-        for q in range(a, b):
-            qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
-            sxx += qx * qx
-            sxy += qx * qy
-            syy += qy * qy
+        n, mx, my, sxx, sxy, syy = group_scatter(xy, flat, a, b)
         theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
         c, s = np.cos(theta), np.sin(theta)
         rho = mx * c + my * s
@@ -183,24 +198,10 @@ def tls_fits(xy, c4, flat, bounds, eps):
     theta_out = np.empty(G)
     C = np.empty((G, 2, 2))
     bad = np.zeros(G, dtype=np.bool_)
-    big = 0.0
-    for q in range(flat.size):
-        p = flat[q]
-        big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+    big = largest_coordinate(xy, flat)
     for g in range(G):
         a0, b0 = bounds[g], bounds[g + 1]
-        n = float(b0 - a0)
-        sx = sy = 0.0
-        for q in range(a0, b0):
-            sx += xy[flat[q], 0]
-            sy += xy[flat[q], 1]
-        mx, my = sx / n, sy / n
-        sxx = sxy = syy = 0.0
-        for q in range(a0, b0):
-            qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
-            sxx += qx * qx
-            sxy += qx * qy
-            syy += qy * qy
+        n, mx, my, sxx, sxy, syy = group_scatter(xy, flat, a0, b0)
         a, bb = 2.0 * sxy, sxx - syy
         spread = np.hypot(a, bb)
         lam_max = 0.5 * (sxx + syy + spread)

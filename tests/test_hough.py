@@ -280,6 +280,16 @@ def _revote_cases():
     return scans
 
 
+def _assert_same_groups(a, b):
+    """Two groupings with the same member indices, lines to 1e-12 and covariances to 1e-9."""
+    assert len(a.groups) == len(b.groups)
+    for ga, gb in zip(a.groups, b.groups):
+        np.testing.assert_array_equal(ga.indices, gb.indices)
+        np.testing.assert_allclose([ga.line.rho, ga.line.theta], [gb.line.rho, gb.line.theta], rtol=1e-12,
+                                   atol=1e-12)
+        np.testing.assert_allclose(ga.line.cov, gb.line.cov, rtol=1e-9, atol=1e-18)
+
+
 @pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(),
                                   MahalanobisGate(alpha=0.01, model_sigma=0.01)])
 @pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)}])
@@ -294,12 +304,7 @@ def test_compiled_revote_equals_the_numpy_loop(gate, params, monkeypatch):
     with _compiled.numpy_paths():
         slow = [seg.groups(p, gate) for p in cases]
     for points, a, b in zip(cases, fast, slow):
-        assert len(a.groups) == len(b.groups)
-        for ga, gb in zip(a.groups, b.groups):
-            np.testing.assert_array_equal(ga.indices, gb.indices)
-            np.testing.assert_allclose([ga.line.rho, ga.line.theta], [gb.line.rho, gb.line.theta], rtol=1e-12,
-                                       atol=1e-12)
-            np.testing.assert_allclose(ga.line.cov, gb.line.cov, rtol=1e-9, atol=1e-18)
+        _assert_same_groups(a, b)
         for key in ("n_votes", "suppressed_maxima", "degenerate_groups", "n_unassigned"):
             assert a.diagnostics[key] == b.diagnostics[key], key
         for key in ("cells", "votes", "n_points"):
@@ -343,12 +348,7 @@ def test_compiled_neighbour_extraction_equals_the_numpy_one(gate, params):
     with _compiled.numpy_paths():
         slow = [seg.groups(p, gate) for p in cases]
     for a, b in zip(fast, slow):
-        assert len(a.groups) == len(b.groups)
-        for ga, gb in zip(a.groups, b.groups):
-            np.testing.assert_array_equal(ga.indices, gb.indices)
-            np.testing.assert_allclose([ga.line.rho, ga.line.theta], [gb.line.rho, gb.line.theta], rtol=1e-12,
-                                       atol=1e-12)
-            np.testing.assert_allclose(ga.line.cov, gb.line.cov, rtol=1e-9, atol=1e-18)
+        _assert_same_groups(a, b)
         for key in ("discarded_candidates", "degenerate_groups", "n_unassigned", "n_clusters"):
             assert a.diagnostics[key] == b.diagnostics[key], key
         np.testing.assert_array_equal(a.diagnostics["maxima"]["n_points"], b.diagnostics["maxima"]["n_points"])

@@ -146,6 +146,70 @@ def longest_run(found, n_found, beams, max_gap):
     return best_start, best_len
 
 @njit
+def extract_one(x, y, c4, cxx, cxy, cyy, ranges, beams, cand, n_cand, found, n_voters, rho0, theta0, cell_l00,
+                cell_l11, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, new, fit):
+    # hough._extract: the points of one maximum among the n_cand candidates
+    # and its line, from the n_voters voters in found[:n_voters]; the result
+    # is left in found. Returns (n_found, rho, theta, P11, P12, P22,
+    # refitted); n_found is -1 for a value the gate cannot judge.
+    r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
+    refitted_once = False
+    if refits <= 0 or n_voters < 2:
+        n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
+                               cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
+        return n_found, r, t, p11, p12, p22, refitted_once
+    n_found = n_voters
+    for k in range(refits):
+        start, length = longest_run(found, n_found, beams, max_gap)
+        for q in range(length):
+            fit[q] = found[start + q]
+        ok, fr, ft, f11, f12, f22 = 0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if length >= 2:
+            ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
+        if ok < 0:
+            return -1, r, t, p11, p12, p22, refitted_once
+        if ok == 0:  # no direction in the data: keep the last line
+            if k == 0:
+                n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
+                                       cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
+            break
+        r, t, p11, p12, p22 = fr, ft, f11, f12, f22
+        refitted_once = True
+        n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, r, t, p11, p12, p22,
+                             kind, threshold, per_metre, m2, limit, new)
+        if n_new < 0:
+            return -1, r, t, p11, p12, p22, refitted_once
+        same = n_new == n_found
+        if same:
+            for q in range(n_new):
+                if new[q] != found[q]:
+                    same = False
+                    break
+        for q in range(n_new):
+            found[q] = new[q]
+        n_found = n_new
+        if n_new < 2 or same:
+            break
+    return n_found, r, t, p11, p12, p22, refitted_once
+
+
+@njit
+def store_group(members, n_members, bounds, params, refitted_of, g, found, n_found, r, t, p11, p12, p22, refitted):
+    # Group g's points (appended to members) and line; returns the new member count.
+    for q in range(n_found):
+        members[n_members + q] = found[q]
+    n_members += n_found
+    bounds[g + 1] = n_members
+    params[g, 0] = r
+    params[g, 1] = t
+    params[g, 2] = p11
+    params[g, 3] = p12
+    params[g, 4] = p22
+    refitted_of[g] = refitted
+    return n_members
+
+
+@njit
 def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cell_l00, cell_l11,
            min_points, refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
     # HoughRevote.groups' loop. acc is modified in place.
@@ -190,51 +254,11 @@ def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cel
                 if flat[i, cj] == best:
                     found[n_voters] = i
                     n_voters += 1
-        rho0, theta0 = rho_centres[ci], thetas[cj]
-        r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
-        refitted_once = False
-        if refits <= 0 or n_voters < 2:
-            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
-                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
-            if n_found < 0:
-                return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-        else:
-            n_found = n_voters
-            for k in range(refits):
-                start, length = longest_run(found, n_found, beams, max_gap)
-                for q in range(length):
-                    fit[q] = found[start + q]
-                if length < 2:
-                    ok = 0
-                else:
-                    ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
-                if ok < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                if ok == 0:  # no direction in the data: keep the last line
-                    if k == 0:
-                        n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho0, theta0,
-                                               cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
-                                               limit, found)
-                        if n_found < 0:
-                            return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                    break
-                r, t, p11, p12, p22 = fr, ft, f11, f12, f22
-                refitted_once = True
-                n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, r, t, p11, p12, p22,
-                                     kind, threshold, per_metre, m2, limit, new)
-                if n_new < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
-                same = n_new == n_found
-                if same:
-                    for q in range(n_new):
-                        if new[q] != found[q]:
-                            same = False
-                            break
-                for q in range(n_new):
-                    found[q] = new[q]
-                n_found = n_new
-                if n_new < 2 or same:
-                    break
+        n_found, r, t, p11, p12, p22, refitted_once = extract_one(
+            x, y, c4, cxx, cxy, cyy, ranges, beams, cand, n_cand, found, n_voters, rho_centres[ci], thetas[cj],
+            cell_l00, cell_l11, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, new, fit)
+        if n_found < 0:
+            return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
         if n_found < min_points:
             suppressed[best] = True
             n_suppressed += 1
@@ -260,16 +284,8 @@ def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cel
         if one_spot:
             n_degenerate += 1
             continue
-        for q in range(n_found):
-            members[n_members + q] = found[q]
-        n_members += n_found
-        bounds[n_groups + 1] = n_members
-        params[n_groups, 0] = r
-        params[n_groups, 1] = t
-        params[n_groups, 2] = p11
-        params[n_groups, 3] = p12
-        params[n_groups, 4] = p22
-        refitted_of[n_groups] = refitted_once
+        n_members = store_group(members, n_members, bounds, params, refitted_of, n_groups, found, n_found,
+                                r, t, p11, p12, p22, refitted_once)
         cells[n_groups, 0] = ci
         cells[n_groups, 1] = cj
         votes[n_groups] = v
@@ -303,62 +319,15 @@ def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, th
             if flat[i, cj] == target:
                 found[n_voters] = i
                 n_voters += 1
-        rho0, theta0 = rho_centres[ci], thetas[cj]
-        r, t, p11, p12, p22 = rho0, theta0, cell_l00, 0.0, cell_l11
-        refitted_once = False
-        if refits <= 0 or n_voters < 2:
-            n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
-                                   cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2, limit, found)
-            if n_found < 0:
-                return UNJUDGED, members, bounds, params, refitted_of
-        else:
-            n_found = n_voters
-            for k in range(refits):
-                start, length = longest_run(found, n_found, beams, max_gap)
-                for q in range(length):
-                    fit[q] = found[start + q]
-                if length < 2:
-                    ok = 0
-                else:
-                    ok, fr, ft, f11, f12, f22 = tls(x, y, c4, fit, length, eps)
-                if ok < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of
-                if ok == 0:
-                    if k == 0:
-                        n_found = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, rho0, theta0,
-                                               cell_l00, 0.0, cell_l11, kind, threshold, per_metre, m2,
-                                               limit, found)
-                        if n_found < 0:
-                            return UNJUDGED, members, bounds, params, refitted_of
-                    break
-                r, t, p11, p12, p22 = fr, ft, f11, f12, f22
-                refitted_once = True
-                n_new = close_points(x, y, cxx, cxy, cyy, ranges, cand, n, r, t, p11, p12, p22,
-                                     kind, threshold, per_metre, m2, limit, new)
-                if n_new < 0:
-                    return UNJUDGED, members, bounds, params, refitted_of
-                same = n_new == n_found
-                if same:
-                    for q in range(n_new):
-                        if new[q] != found[q]:
-                            same = False
-                            break
-                for q in range(n_new):
-                    found[q] = new[q]
-                n_found = n_new
-                if n_new < 2 or same:
-                    break
-        for q in range(n_found):
-            members[n_members + q] = found[q]
-        n_members += n_found
-        bounds[cc + 1] = n_members
-        params[cc, 0] = r
-        params[cc, 1] = t
-        params[cc, 2] = p11
-        params[cc, 3] = p12
-        params[cc, 4] = p22
-        refitted_of[cc] = refitted_once
+        n_found, r, t, p11, p12, p22, refitted_once = extract_one(
+            x, y, c4, cxx, cxy, cyy, ranges, beams, cand, n, found, n_voters, rho_centres[ci], thetas[cj],
+            cell_l00, cell_l11, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, new, fit)
+        if n_found < 0:
+            return UNJUDGED, members, bounds, params, refitted_of
+        n_members = store_group(members, n_members, bounds, params, refitted_of, cc, found, n_found,
+                                r, t, p11, p12, p22, refitted_once)
     return OK, members[:n_members].copy(), bounds, params, refitted_of
+
 
 @njit
 def vote(x, y, cos, sin, rho_min, inv_step, n_rho):

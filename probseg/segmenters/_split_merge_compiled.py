@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .._compiled import OK, UNJUDGED
+from .._compiled import EUCLIDEAN, MAHALANOBIS, OK, UNJUDGED
 
 __all__ = ["KERNELS"]
 
@@ -28,65 +28,71 @@ njit = numba.njit(cache=True, nogil=True)
 
 
 @njit
-def split_euclidean(x, y, ranges, first, last, threshold, per_metre, coincident_tol):
-    # Mirrors split_merge._split_each: an explicit stack, the farthest
-    # rejected point of an interval splits it.
-    found = np.empty(x.size, dtype=np.intp)
-    n_found = 0
-    stack_a = np.empty(x.size + first.size, dtype=np.intp)
-    stack_b = np.empty(x.size + first.size, dtype=np.intp)
-    top = 0
-    # The numpy version pops the last interval first; the vertices do not
-    # depend on the order, they are sorted at the end.
-    for k in range(first.size):
-        stack_a[top] = first[k]
-        stack_b[top] = last[k]
-        top += 1
-    while top > 0:
-        top -= 1
-        a = stack_a[top]
-        b = stack_b[top]
-        if b - a < 2:
-            continue
-        xa, ya, xb, yb = x[a], y[a], x[b], y[b]
-        length = np.hypot(xb - xa, yb - ya)
-        scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
-        best = -1.0
-        v = -1
-        if length <= coincident_tol * scale:
-            for i in range(a + 1, b):
-                dist = np.hypot(x[i] - xa, y[i] - ya)
-                if dist != 0.0 and dist > best:
-                    best = dist
-                    v = i
-        else:
-            nx, ny = (ya - yb) / length, (xb - xa) / length
-            off = xa * nx + ya * ny
-            for i in range(a + 1, b):
-                dist = abs(x[i] * nx + y[i] * ny - off)
-                if dist != dist:
-                    return found[:0], UNJUDGED
-                limit = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
-                if not dist <= limit and dist > best:
-                    best = dist
-                    v = i
-        if v < 0:
-            continue
-        found[n_found] = v
-        n_found += 1
-        stack_a[top] = v
-        stack_b[top] = b
-        top += 1
-        stack_a[top] = a
-        stack_b[top] = v
-        top += 1
-    out = np.sort(found[:n_found])
-    return out, OK
+def farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_metre, m2, limit, coincident_tol):
+    # One interval's test: the farthest interior point the gate rejects
+    # against the chord, -1 when it accepts them all, or -2 for a value it
+    # cannot judge. Euclidean as split_merge._split_each; Mahalanobis as
+    # _split_levels with the two-point EIF chord of _two_point_lines, the
+    # same formulas in the same order of operations.
+    xa, ya, xb, yb = x[a], y[a], x[b], y[b]
+    length = np.hypot(xb - xa, yb - ya)
+    scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
+    best = -1.0
+    v = -1
+    if length <= coincident_tol * scale:
+        # A zero-length chord defines no line: every point off its endpoint is rejected.
+        for i in range(a + 1, b):
+            dist = np.hypot(x[i] - xa, y[i] - ya)
+            if dist != 0.0 and dist > best:
+                best = dist
+                v = i
+        return v
+    if kind == EUCLIDEAN:
+        nx, ny = (ya - yb) / length, (xb - xa) / length
+        off = xa * nx + ya * ny
+        for i in range(a + 1, b):
+            dist = abs(x[i] * nx + y[i] * ny - off)
+            if dist != dist:
+                return -2
+            lim = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
+            if not dist <= lim and dist > best:
+                best = dist
+                v = i
+        return v
+    theta = np.arctan2(xb - xa, ya - yb)
+    c, s = np.cos(theta), np.sin(theta)
+    rho = xa * c + ya * s
+    if rho < 0.0:
+        rho, c, s = -rho, -c, -s
+    Ra = cxx[a] * c * c + 2.0 * cxy[a] * c * s + cyy[a] * s * s
+    Rb = cxx[b] * c * c + 2.0 * cxy[b] * c * s + cyy[b] * s * s
+    ua, ub = ya * c - xa * s, yb * c - xb * s
+    L2 = (ub - ua) ** 2
+    c00 = (Rb * ua * ua + Ra * ub * ub) / L2
+    c01 = (Rb * ua + Ra * ub) / L2
+    c11 = (Ra + Rb) / L2
+    for i in range(a + 1, b):
+        d = x[i] * c + y[i] * s - rho
+        h1 = y[i] * c - x[i] * s
+        var = (cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
+               + (c00 - 2.0 * c01 * h1 + c11 * h1 * h1))
+        vm = var + m2
+        if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
+            return -2
+        dist = abs(d)
+        if not d * d / vm <= limit and dist > best:
+            best = dist
+            v = i
+    return v
+
 
 @njit
-def split_mahalanobis(x, y, cxx, cxy, cyy, first, last, m2, limits, coincident_tol):
-    # Mirrors split_merge._split_levels with the two-point EIF chord of
-    # _two_point_lines: same formulas, same order of operations.
+def split_intervals(x, y, cxx, cxy, cyy, ranges, first, last, kind, threshold, per_metre, m2, limits,
+                    coincident_tol):
+    # split_merge._split: an explicit stack; the farthest rejected point of
+    # an interval splits it, and both halves are tested in turn. The
+    # vertices do not depend on the order, they are sorted at the end.
+    # limits[L]: the Mahalanobis gate's chi-square limit for L interior points.
     found = np.empty(x.size, dtype=np.intp)
     n_found = 0
     stack_a = np.empty(x.size + first.size, dtype=np.intp)
@@ -102,44 +108,11 @@ def split_mahalanobis(x, y, cxx, cxy, cyy, first, last, m2, limits, coincident_t
         b = stack_b[top]
         if b - a < 2:
             continue
-        xa, ya, xb, yb = x[a], y[a], x[b], y[b]
-        length = np.hypot(xb - xa, yb - ya)
-        scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
-        best = -1.0
-        v = -1
-        if length <= coincident_tol * scale:
-            for i in range(a + 1, b):
-                dist = np.hypot(x[i] - xa, y[i] - ya)
-                if dist != 0.0 and dist > best:
-                    best = dist
-                    v = i
-        else:
-            theta = np.arctan2(xb - xa, ya - yb)
-            c, s = np.cos(theta), np.sin(theta)
-            rho = xa * c + ya * s
-            if rho < 0.0:
-                rho, c, s = -rho, -c, -s
-            Ra = cxx[a] * c * c + 2.0 * cxy[a] * c * s + cyy[a] * s * s
-            Rb = cxx[b] * c * c + 2.0 * cxy[b] * c * s + cyy[b] * s * s
-            ua, ub = ya * c - xa * s, yb * c - xb * s
-            L2 = (ub - ua) ** 2
-            c00 = (Rb * ua * ua + Ra * ub * ub) / L2
-            c01 = (Rb * ua + Ra * ub) / L2
-            c11 = (Ra + Rb) / L2
-            limit = limits[b - a - 1]
-            for i in range(a + 1, b):
-                d = x[i] * c + y[i] * s - rho
-                h1 = y[i] * c - x[i] * s
-                var = (cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s)
-                       + (c00 - 2.0 * c01 * h1 + c11 * h1 * h1))
-                vm = var + m2
-                if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
-                    return found[:0], UNJUDGED
-                d2 = d * d / vm
-                dist = abs(d)
-                if not d2 <= limit and dist > best:
-                    best = dist
-                    v = i
+        limit = limits[b - a - 1] if kind == MAHALANOBIS else 0.0
+        v = farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_metre, m2, limit,
+                              coincident_tol)
+        if v == -2:
+            return found[:0], UNJUDGED
         if v < 0:
             continue
         found[n_found] = v
@@ -150,8 +123,8 @@ def split_mahalanobis(x, y, cxx, cxy, cyy, first, last, m2, limits, coincident_t
         stack_a[top] = a
         stack_b[top] = v
         top += 1
-    out = np.sort(found[:n_found])
-    return out, OK
+    return np.sort(found[:n_found]), OK
+
 
 @njit
 def mne(x, y, a, b):
@@ -217,5 +190,5 @@ def merge_mne(x, y, vertices):
 
 
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"split_euclidean": split_euclidean, "split_mahalanobis": split_mahalanobis,
+KERNELS = {"split_intervals": split_intervals,
             "merge_mne": merge_mne}

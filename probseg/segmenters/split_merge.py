@@ -202,13 +202,14 @@ def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) 
         return None
     a = np.ascontiguousarray(first, dtype=np.intp)
     b = np.ascontiguousarray(last, dtype=np.intp)
+    none = np.empty(0)
     if type(gate) is EuclideanGate:
-        found, status = k["split_euclidean"](P.x, P.y, P.ranges, a, b, float(gate.threshold),
-                                             float(gate.per_metre), _COINCIDENT)
+        found, status = k["split_intervals"](P.x, P.y, none, none, none, P.ranges, a, b, _compiled.EUCLIDEAN,
+                                             float(gate.threshold), float(gate.per_metre), 0.0, none, _COINCIDENT)
     elif type(gate) is MahalanobisGate:
         limits = _joint_limits(float(gate.alpha), bool(gate.familywise), int(P.x.size))
-        found, status = k["split_mahalanobis"](P.x, P.y, P.cxx, P.cxy, P.cyy, a, b,
-                                               float(gate.model_sigma) ** 2, limits, _COINCIDENT)
+        found, status = k["split_intervals"](P.x, P.y, P.cxx, P.cxy, P.cyy, P.ranges, a, b, _compiled.MAHALANOBIS,
+                                             0.0, 0.0, float(gate.model_sigma) ** 2, limits, _COINCIDENT)
     else:
         return None
     return found if status == _compiled.OK else None
