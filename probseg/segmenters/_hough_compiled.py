@@ -303,7 +303,9 @@ def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, th
     n_cells = cells.shape[0]
     cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
     cand = np.arange(n)
-    members = np.empty(n * max(n_cells, 1), dtype=np.intp)
+    # Cells share points, so their sets can hold more than n points in all:
+    # the buffer grows by doubling instead of taking n x n_cells up front.
+    members = np.empty(4 * n, dtype=np.intp)
     bounds = np.zeros(n_cells + 1, dtype=np.intp)
     params = np.empty((n_cells, 5))
     refitted_of = np.zeros(n_cells, dtype=np.bool_)
@@ -324,6 +326,10 @@ def extract_cells(x, y, c4, ranges, beams, flat, n_theta, cells, rho_centres, th
             cell_l00, cell_l11, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, new, fit)
         if n_found < 0:
             return UNJUDGED, members, bounds, params, refitted_of
+        if n_members + n_found > members.size:
+            grown = np.empty(max(2 * members.size, n_members + n_found), dtype=np.intp)
+            grown[:n_members] = members[:n_members]
+            members = grown
         n_members = store_group(members, n_members, bounds, params, refitted_of, cc, found, n_found,
                                 r, t, p11, p12, p22, refitted_once)
     return OK, members[:n_members].copy(), bounds, params, refitted_of
