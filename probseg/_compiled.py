@@ -52,6 +52,7 @@ _MODULES = {
     "split_merge": "probseg.segmenters._split_merge_compiled",
     "hough": "probseg.segmenters._hough_compiled",
     "ransac": "probseg.segmenters._ransac_compiled",
+    "em": "probseg.segmenters._em_compiled",
     "postprocess": "probseg._postprocess_compiled",
 }
 
@@ -59,7 +60,7 @@ _forced_off = False
 
 
 def kernels(name: str) -> dict[str, Callable[..., Any]] | None:
-    """The kernels of one module (``"split_merge"``, ``"hough"``, ``"ransac"``, ``"postprocess"``).
+    """The kernels of one module (``"split_merge"``, ``"hough"``, ``"ransac"``, ``"em"``, ``"postprocess"``).
 
     None when they are switched off (:data:`ENV_SWITCH`, :func:`numpy_paths`)
     or numba cannot be imported; the caller then runs its numpy path.

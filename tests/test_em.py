@@ -326,14 +326,18 @@ def test_em_and_hough_defaults_reach_long_range_walls():
         assert len(biggest) >= 0.9 * a.size, type(segmenter).__name__
 
 
-def test_the_fast_exp_gives_numpys_values_bit_for_bit():
+def test_the_fast_exp_gives_numpys_values_bit_for_bit_and_no_subnormals():
     from probseg.segmenters.em import _exp_in_place
 
     # Across the fast range, the subnormal band (-745 to -708) and exact zeros.
     x = np.concatenate((np.linspace(-800.0, 5.0, 200_001), [-np.inf, -1e300, -700.0, -745.13, -745.14]))
     y = x.copy()
     _exp_in_place(y)
-    np.testing.assert_array_equal(y, np.exp(x))
+    expected = np.exp(x)
+    expected[expected < np.finfo(np.float64).tiny] = 0.0
+    np.testing.assert_array_equal(y, expected)
+    assert np.count_nonzero((x > -745.0) & (x < -708.5)) > 1000
+    assert not np.any((y > 0) & (y < np.finfo(np.float64).tiny))
     z = np.array([-1.0, 0.0, 2.0])  # nothing below the fast range
     np.testing.assert_array_equal(_exp_in_place(z.copy()), np.exp(z))
 
@@ -365,3 +369,46 @@ def test_the_phantom_mean_test_keeps_its_count_of_points_on_larger_scans():
     a = EM().groups(pts, rng=1).diagnostics
     b = EM(ep_mean_points=None).groups(pts, rng=1).diagnostics
     assert a["stopped_by"] == b["stopped_by"] and a["ep_mean"] == b["ep_mean"]
+
+
+def test_m_step_direction_is_translation_invariant_when_one_point_carries_the_weight():
+    """The scatter comes from centred points: far from the origin, raw moments would leave rounding noise."""
+    from probseg.segmenters.em import _m_step
+
+    rng = np.random.default_rng(4)
+    xy = np.column_stack((np.linspace(0.0, 1.0, 12), 0.3 * np.linspace(0.0, 1.0, 12))) + rng.normal(0, 1e-3, (12, 2))
+    W = np.full((12, 1), 1e-9)
+    W[5, 0] = 1.0  # one point carries nearly all the weight; the others still define the direction
+    alpha_old = np.array([[0.0, 1.0]])
+    a0, b0, _ = _m_step(xy, W, alpha_old)
+    for shift in (1e3, 1e5):
+        a1, b1, _ = _m_step(xy + shift, W, alpha_old)
+        np.testing.assert_allclose(a1, a0, atol=1e-6)
+        np.testing.assert_allclose(b1 - shift * (a1[0, 0] + a1[0, 1]), b0, atol=1e-6)
+
+
+@pytest.mark.parametrize("with_cov", [False, True])
+def test_compiled_em_passes_equal_the_numpy_passes(with_cov):
+    from probseg import _compiled
+    from probseg.segmenters.em import em_fit
+
+    assert _compiled.kernels("em") is not None, "numba is a dependency; the kernels must load"
+    rng = np.random.default_rng(6)
+    t = rng.uniform(0.0, 1.0, 150)
+    walls = np.column_stack((np.where(t < 0.5, -2.0 + 6.0 * t, 1.0), np.where(t < 0.5, 3.0, 3.0 - 8.0 * (t - 0.5))))
+    xy = np.vstack((walls + rng.normal(0, 0.01, walls.shape), rng.uniform(-3, 3, (30, 2)) + [0, 3]))
+    cov = np.tile(np.eye(2) * 1e-4, (len(xy), 1, 1)) if with_cov else None
+    starts = [np.array([[3.0, 1.5], [1.0, 0.0]]), np.array([[2.5, 1.4], [2.6, 1.45], [8.0, 0.0], [0.5, 0.1]]),
+              np.array([[40.0, 1.0]])]  # near-duplicates, a line far from everything
+    for lines in starts:
+        for iterations in (1, 3, 50):
+            a = em_fit(xy, lines, cov=cov, model_sigma=0.01, sigma_floor=0.005, max_iterations=iterations)
+            with _compiled.numpy_paths():
+                b = em_fit(xy, lines, cov=cov, model_sigma=0.01, sigma_floor=0.005, max_iterations=iterations)
+            assert (a.iterations, a.converged, a.dropped_zero, a.dropped_equal) == \
+                (b.iterations, b.converged, b.dropped_zero, b.dropped_equal)
+            np.testing.assert_allclose(a.beta, b.beta, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(a.alpha, b.alpha, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(a.responsibilities, b.responsibilities, rtol=1e-8, atol=1e-14)
+            np.testing.assert_allclose(a.phantom, b.phantom, rtol=1e-8, atol=1e-14)
+            np.testing.assert_allclose(a.history, b.history, rtol=1e-10, atol=1e-12)

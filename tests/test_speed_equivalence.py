@@ -15,10 +15,15 @@ The references are ``tests/data/speed_reference.npz`` and
 (before the changes to ``postprocess.py``, ``segmenters/hough.py``,
 ``segmenters/ransac.py`` and ``fitting.py``) with::
 
-    .venv/bin/python tests/test_speed_equivalence.py
+    PROBSEG_COMPILED=0 .venv/bin/python tests/test_speed_equivalence.py
 
-which runs :func:`_results` on the datasets below and writes the files; run
-it again only if a result is meant to change.
+which runs :func:`_results` on the datasets below on the numpy paths and
+writes the files; run it again only if a result is meant to change. They
+were written again in session 4, when EM's M-step began to take its scatter
+from centred points and its E-step to treat a subnormal density as 0 (both
+numerical fixes, see ``segmenters/em.py``): 17 of the 98 EM runs changed, and
+every run of the other methods came out bit for bit as before. The compiled
+kernels (``probseg._compiled``) must reproduce them too.
 
 The stages added later (``assign_corners``, ``trim_ends``,
 ``split_inconsistent``, ``merge_consistent`` and ``close_corners``, issue #4)

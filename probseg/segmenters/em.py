@@ -91,6 +91,7 @@ from ..errors import ConfigError, NonFiniteError, ShapeError
 from ..gating import EuclideanGate, Gate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
+from .. import _compiled
 from .base import Grouping, PointGroup, as_generator
 
 __all__ = ["EM", "EMFit", "em_fit", "em_expectations", "grid_lines", "INITS"]
@@ -185,23 +186,29 @@ _EXP_ZERO_AT = -746.0
 
 
 def _exp_in_place(x: np.ndarray) -> np.ndarray:
-    """``np.exp(x, out=x)``, the same values, without numpy's slow path.
+    """``np.exp(x, out=x)`` with results below the smallest normal float set to 0.
 
     In the E-step most points lie metres from most lines, where the Gaussian
     underflows: with sigma = 0.02 m every point beyond 0.77 m of a line. Such
-    arguments are set to a fast one and their exact results (0, or the rare
-    subnormal) put back.
+    arguments are set to a fast one (numpy's vectorised exp leaves its fast
+    path for them) and their results put back: 0, or ``exp`` itself where it
+    is still a normal number. A subnormal density carries only a few
+    significant bits, so a line that only such points support would move
+    with the rounding of the last bits of its distances; as 0, that line's
+    support is zero and it leaves as a zero vector (the thesis's rule), the
+    same on every path.
     """
     low = x < _EXP_FAST_MIN
     if not low.any():
         return np.exp(x, out=x)
     band = low & (x > _EXP_ZERO_AT)
-    subnormal = np.exp(x[band]) if band.any() else None
+    kept = np.exp(x[band]) if band.any() else None
     np.maximum(x, _EXP_FAST_MIN, out=x)
     np.exp(x, out=x)
     x[low] = 0.0
-    if subnormal is not None:
-        x[band] = subnormal
+    if kept is not None:
+        kept[kept < _TINY] = 0.0
+        x[band] = kept
     return x
 
 
@@ -234,18 +241,8 @@ def em_expectations(xy: np.ndarray, alpha: np.ndarray, beta: np.ndarray, s2: np.
     return P, p_star / den
 
 
-def _point_moments(xy: np.ndarray) -> np.ndarray:
-    """``(x, y, x^2, xy, y^2)`` of every point, (N, 5): what the M-step weighs."""
-    x, y = xy[:, 0], xy[:, 1]
-    return np.column_stack((x, y, x * x, x * y, y * y))
-
-
-def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray,
-            moments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M-step (corrected eqs. 65-75) for all lines at once.
-
-    ``moments`` is :func:`_point_moments` of ``xy``, which does not change
-    between passes (computed here when not given).
 
     Returns
     -------
@@ -257,12 +254,16 @@ def _m_step(xy: np.ndarray, W: np.ndarray, alpha_old: np.ndarray,
     support = W.sum(axis=0)
     ok = support > _TINY
     Wn = W / np.where(ok, support, 1.0)[None, :]  # normalised: tiny weights keep full precision
-    M = Wn.T @ (_point_moments(xy) if moments is None else moments)  # (J, 5), one product
-    zbar = M[:, :2]  # weighted means
-    # Weighted scatter A_j = sum w z z^T - zbar zbar^T (per unit weight).
-    a11 = M[:, 2] - zbar[:, 0] ** 2
-    a12 = M[:, 3] - zbar[:, 0] * zbar[:, 1]
-    a22 = M[:, 4] - zbar[:, 1] ** 2
+    zbar = Wn.T @ xy  # (J, 2) weighted means, one product
+    # Weighted scatter about the means (per unit weight), from the centred
+    # points: sum w z z^T - zbar zbar^T cancels catastrophically when one
+    # point carries nearly all of a line's weight, and the direction test
+    # below would then judge rounding noise.
+    qx = xy[:, 0:1] - zbar[:, 0]
+    qy = xy[:, 1:2] - zbar[:, 1]
+    a11 = np.einsum("ij,ij->j", Wn, qx * qx)
+    a12 = np.einsum("ij,ij->j", Wn, qx * qy)
+    a22 = np.einsum("ij,ij->j", Wn, qy * qy)
     spread = np.hypot(a11 - a22, 2.0 * a12)
     directed = spread > 1e-12 * np.maximum(a11 + a22, _TINY)
     phi = 0.5 * np.arctan2(2.0 * a12, a11 - a22)  # major axis; the normal is perpendicular
@@ -461,13 +462,23 @@ def em_fit(
         if not (np.isfinite(value) and value > 0):
             raise ConfigError(f"{name} must be finite and > 0, got {value!r}")
     alpha, beta = _as_model(lines0)
+    kernels = _compiled.kernels("em")
+    if kernels is not None:
+        parts = np.zeros((0, 3)) if C is None else np.ascontiguousarray(_covariance_parts(C))
+        out = kernels["fit"](np.ascontiguousarray(z[:, 0]), np.ascontiguousarray(z[:, 1]), parts, C is not None,
+                             np.ascontiguousarray(alpha), np.ascontiguousarray(beta), float(sigma),
+                             float(model_sigma) ** 2, float(sigma_floor) ** 2, float(z_max), float(conv_diff),
+                             int(max_iterations), float(equ_diff), float(np.cos(equ_angle)))
+        alpha, beta, _, n_pass, converged, dropped_zero, dropped_equal, history, E, Ep = out
+        return EMFit(alpha=alpha, beta=beta, responsibilities=E, phantom=Ep, iterations=int(n_pass),
+                     converged=bool(converged), dropped_zero=int(dropped_zero), dropped_equal=int(dropped_equal),
+                     history=history)
     J0 = beta.size
     ids = np.arange(J0)  # which initial line each surviving line is
     history = np.full((max_iterations + 1, J0, 2), np.nan)
     history[0] = np.column_stack((beta, np.arctan2(alpha[:, 1], alpha[:, 0])))
     dropped_zero = dropped_equal = 0
     converged = J0 == 0 or z.shape[0] == 0
-    moments = _point_moments(z)
     C = None if C is None else _covariance_parts(C)
     n_pass = 0
     while not converged and n_pass < max_iterations and beta.size:
@@ -475,7 +486,7 @@ def em_fit(
         s2 = _variances(alpha, C, sigma, model_sigma, sigma_floor)
         E, _ = em_expectations(z, alpha, beta, s2, z_max)
         W = E / s2 if C is not None else E
-        new_alpha, new_beta, support = _m_step(z, W, alpha, moments)
+        new_alpha, new_beta, support = _m_step(z, W, alpha)
         moved = np.hypot(*(new_beta[:, None] * new_alpha - beta[:, None] * alpha).T)
         turned = np.arccos(np.clip(np.einsum("ij,ij->i", new_alpha, alpha), -1.0, 1.0))
         keep = support > 0.0
