@@ -28,7 +28,7 @@ def _numpy_only(monkeypatch):
 
 
 def test_kernels_load():
-    for name in ("split_merge", "hough", "ransac", "postprocess"):
+    for name in ("split_merge", "hough", "ransac", "em", "postprocess"):
         assert _compiled.kernels(name) is not None, f"{name}: numba is a dependency; the kernels must load"
 
 
@@ -43,7 +43,7 @@ def test_kernels_are_found_in_numba_cache_by_the_next_process(tmp_path):
         "from probseg.evaluate.datasets import simulated_frames\n"
         "from probseg.pipeline import segment\n"
         "f = simulated_frames('office', 1, seed=1)[0]\n"
-        "for m in ('split_merge', 'ransac', 'hough_revote', 'hough_neighbour'):\n"
+        "for m in ('split_merge', 'ransac', 'hough_revote', 'hough_neighbour', 'em'):\n"
         "    for g in (None, 'mahalanobis'):\n"
         "        segment(f.scan, m, gate=g)\n"
     )
