@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._compiled import OK, UNJUDGED
+from ._compiled import EUCLIDEAN, OK, UNJUDGED
 
 __all__ = ["KERNELS"]
 
@@ -271,4 +271,46 @@ def tls_fits(xy, c4, flat, bounds, eps):
 
 
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits}
+@njit
+def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre, m2, limit, cos_incidence,
+               max_invalid):
+    # postprocess._gap_breaks: for each pair of adjacent members, a distance
+    # break (far) and an index-gap break (gap, only where the distance
+    # passed). Euclidean: |difference| against threshold + per_metre * mean
+    # range. Mahalanobis: the difference shortened by the spacing a surface at
+    # the steepest incidence allows (preprocess.spacing_excess), chi-square
+    # with 2 degrees of freedom on the two points' summed covariances.
+    m = pos.size - 1 if pos.size else 0
+    far = np.zeros(m, dtype=np.bool_)
+    gap = np.zeros(m, dtype=np.bool_)
+    for k in range(m):
+        a, b = pos[k], pos[k + 1]
+        d0, d1 = xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]
+        ra, rb = ranges[a], ranges[b]
+        if kind == EUCLIDEAN:
+            norm = np.sqrt(d0 * d0 + d1 * d1)
+            if norm != norm:
+                return far, gap, UNJUDGED
+            lim = threshold + per_metre * (0.5 * (ra + rb)) if per_metre != 0.0 else threshold
+            near = norm <= lim
+        else:
+            spacing = 0.5 * (ra + rb) * abs(bearings[b] - bearings[a]) / cos_incidence
+            length = np.hypot(d0, d1)
+            keep = 1.0 - spacing / length if length > spacing else 0.0
+            e0, e1 = d0 * keep, d1 * keep
+            sa = c4[a, 0] + c4[b, 0] + m2
+            sb = c4[a, 1] + c4[b, 1]
+            sb2 = c4[a, 2] + c4[b, 2]
+            sc = c4[a, 3] + c4[b, 3] + m2
+            det = sa * sc - sb * sb
+            if not (np.isfinite(e0) and np.isfinite(e1) and np.isfinite(det) and det > 0.0 and sa > 0.0
+                    and sb == sb2):
+                return far, gap, UNJUDGED
+            q = (sc * (e0 * e0) - 2.0 * sb * e0 * e1 + sa * (e1 * e1)) / det
+            near = q <= limit
+        far[k] = not near
+        gap[k] = near and beams[b] - beams[a] - 1 > max_invalid
+    return far, gap, OK
+
+
+KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks}

@@ -44,7 +44,7 @@ from .fitting import _tls_trusted, _trusted_points
 from .gating import EuclideanGate, Gate, MahalanobisGate, accept_jointly, chi2_thresholds
 from .gaussian import ScanPoints, point_line_residual_variance
 from .geometry import Line, Segment, normalize_line
-from .preprocess import spacing_excess
+from .preprocess import _cos_deg, spacing_excess
 from .segmenters.base import PointGroup
 
 __all__ = [
@@ -304,6 +304,20 @@ def _gap_breaks(
     breaks and the index-gap breaks (only where the distance passed, as in the
     thesis's ``continue``).
     """
+    kernels = _compiled.kernels("postprocess")
+    if kernels is not None and pos.size and type(gate) in (EuclideanGate, MahalanobisGate):
+        if type(gate) is EuclideanGate:
+            kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
+        else:
+            kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
+            m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(2))
+        far, gap, status = kernels["gap_breaks"](
+            np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+            np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.polar[:, 1]),
+            np.ascontiguousarray(points.indices), np.ascontiguousarray(pos, dtype=np.intp), kind, float(threshold),
+            float(per_metre), m2, limit, float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid))
+        if status == _compiled.OK:
+            return far, gap
     # Rows gathered once with take() (several times faster than fancy indexing), then shifted.
     xy = points.xy.take(pos, axis=0)
     diff = xy[1:] - xy[:-1]

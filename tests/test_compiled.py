@@ -192,3 +192,27 @@ def test_compiled_tls_fits_equal_numpy(seed, monkeypatch):
         _numpy_only(m)
         with pytest.raises(FitError):
             _fit_many(points, flat2, bounds2, "tls")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_gap_breaks_equal_numpy(seed, monkeypatch):
+    from probseg.gating import EuclideanGate, MahalanobisGate
+    from probseg.postprocess import _gap_breaks
+
+    rng = np.random.default_rng(seed)
+    # A scan with doors, jumps and missing beams: ranges that step and drop out.
+    phi = np.deg2rad(np.arange(-90.0, 90.5, 0.5))
+    r = 3.0 + 0.5 * np.sign(np.sin(phi * 7.0)) + rng.normal(0.0, 0.01, phi.size)
+    keep = rng.random(phi.size) > 0.05
+    points = ScanPoints.from_polar(r[keep], phi[keep], SICK_LMS200.polar_covariances(r[keep]))
+    pos = np.sort(rng.choice(len(points), size=len(points) // 2, replace=False))
+    for gate in (EuclideanGate(per_metre=0.05), EuclideanGate(0.04), EuclideanGate(0.02, per_metre=0.03),
+                 MahalanobisGate(), MahalanobisGate(alpha=0.01, model_sigma=0.01)):
+        for criteria in (SegmentCriteria(), SegmentCriteria(max_invalid=0, gap_max_incidence_deg=60.0)):
+            fast = _gap_breaks(points, pos, criteria, gate)
+            with monkeypatch.context() as m:
+                _numpy_only(m)
+                slow = _gap_breaks(points, pos, criteria, gate)
+            np.testing.assert_array_equal(fast[0], slow[0])
+            np.testing.assert_array_equal(fast[1], slow[1])
+    assert slow[0].any() and slow[1].any()  # the scene has both kinds of break
