@@ -1,18 +1,21 @@
-"""Compiled end test of postprocessing (numba).
+"""Compiled kernels of postprocessing (numba).
 
 :func:`probseg.postprocess.trim_ends` drops a group's end members that do not
 lie on the line of the others, one end per group and round, with the group's
 moment sums downdated by each trimmed member. Every method runs it on every
 scan, two or three times over, and in numpy each round is some twenty small
-array calls. This kernel runs the same rounds for one group at a time (the
-groups are independent, so the result is the same): the same sums in the same
-order, the same leave-one-out statistic of
+array calls. The ``trim`` kernel runs the same rounds for one group at a time
+(the groups are independent, so the result is the same): the same sums in the
+same order, the same leave-one-out statistic of
 :func:`probseg.postprocess._end_tests`, written out for one end.
 
-The consistency statistic of :func:`probseg.postprocess._residual_sums`
-(each group's residuals about its TLS line over their variances), which the
-end test, the split and the merge ask for a few times a scan, has a kernel
-too. ``tests/test_compiled.py`` compares both with the numpy code.
+Three more pieces that several stages ask for a few times a scan have
+kernels: the consistency statistic of
+:func:`probseg.postprocess._residual_sums` (each group's residuals about its
+TLS line over their variances), the batched TLS fits with covariances of
+:func:`probseg.postprocess._fit_many`, and the gap test between adjacent
+members of :func:`probseg.postprocess._gap_breaks`. ``tests/test_compiled.py``
+compares each with the numpy code.
 
 Loading and switching off: :mod:`probseg._compiled`.
 """
