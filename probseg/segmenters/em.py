@@ -77,6 +77,10 @@ have the phantom as their most likely model, or at least ``max_iterations``
 passes or ``max_convergences`` convergences have been made. As §7.5 says,
 EM only stops at a convergence, so it may run past ``max_iterations``;
 ``iteration_cap`` is a hard limit on passes for a model that never converges.
+
+The E/M passes of :func:`em_fit` run compiled
+(:mod:`probseg.segmenters._em_compiled`), agreeing with the numpy passes to
+about 1e-15 per pass.
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ needs the cell line's covariance; a cell is a uniform distribution over its
 ``delta_rho x delta_theta`` rectangle, so its covariance is
 ``diag(delta_rho^2 / 12, delta_theta^2 / 12)``, and each residual's variance
 is ``H^T Cov_L H + G^T Cov_P G`` (eq. 46).
+
+With the two built-in gates the voting, the revote loop and the
+neighbourship extraction run compiled (:mod:`probseg.segmenters._hough_compiled`),
+with the same groups.
 """
 
 from __future__ import annotations

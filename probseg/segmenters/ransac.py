@@ -13,7 +13,10 @@ the batch is taken. The random numbers are one stream of uniform pairs, one
 pair per trial, consumed in trial order; draws that a batch did not use
 stay in the stream for the next trial. So the result equals the sequential
 algorithm that draws ``rng.random(2)`` per trial, whatever the batch size
-(a test checks this against a plain loop).
+(a test checks this against a plain loop). With the two built-in gates (and
+``refit=False``) the loop runs compiled
+(:mod:`probseg.segmenters._ransac_compiled`): the same trials, the same draws
+from the generator, the same groups.
 """
 
 from __future__ import annotations

@@ -16,7 +16,9 @@ The split uses an explicit stack instead of the thesis's recursion, so no
 scan can reach Python's recursion limit; its vertices are those of the
 recursive version, since each interval's split depends only on that
 interval. Work is vectorised over the points of an interval and over the
-segments of a polyline, never looped per point.
+segments of a polyline, never looped per point. With the two built-in gates
+the split and the MNE merge run as compiled loops
+(:mod:`probseg.segmenters._split_merge_compiled`) that find the same vertices.
 """
 
 from __future__ import annotations
