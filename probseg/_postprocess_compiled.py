@@ -9,13 +9,15 @@ array calls. The ``trim`` kernel runs the same rounds for one group at a time
 same order, the same leave-one-out statistic of
 :func:`probseg.postprocess._end_tests`, written out for one end.
 
-Three more pieces that several stages ask for a few times a scan have
+Four more pieces that several stages ask for a few times a scan have
 kernels: the consistency statistic of
 :func:`probseg.postprocess._residual_sums` (each group's residuals about its
 TLS line over their variances), the batched TLS fits with covariances of
-:func:`probseg.postprocess._fit_many`, and the gap test between adjacent
-members of :func:`probseg.postprocess._gap_breaks`. ``tests/test_compiled.py``
-compares each with the numpy code.
+:func:`probseg.postprocess._fit_many`, the gap test between adjacent
+members of :func:`probseg.postprocess._gap_breaks`, and the refit of a union
+with its merge test (:func:`probseg.postprocess._merge_ok`) in
+:func:`probseg.postprocess.resolve_overlaps`. ``tests/test_compiled.py``
+compares them with the numpy code, kernel by kernel and in whole pipelines.
 
 Loading and switching off: :mod:`probseg._compiled`.
 """
@@ -26,6 +28,7 @@ import numba
 import numpy as np
 
 from ._compiled import EUCLIDEAN, OK, UNJUDGED
+from .segmenters._hough_compiled import tls
 
 __all__ = ["KERNELS"]
 
@@ -316,4 +319,40 @@ def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre,
     return far, gap, OK
 
 
-KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks}
+@njit
+def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps):
+    # resolve_overlaps' merge candidate: the TLS refit of the union
+    # (fitting._tls, as its trusted refit) and postprocess._merge_ok, every
+    # member against the merged line at the gate's joint level (limit).
+    # Returns (ok, rho, theta, P11, P12, P22, mergeable); ok as tls: 0 where
+    # the fit raises FitError, -1 for a non-finite line, -2 for a member the
+    # gate cannot judge.
+    m = pos.size
+    ok, rho, theta, p11, p12, p22 = tls(x, y, c4, pos, m, eps) if m >= 2 else (0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if ok != 1:
+        return ok, rho, theta, p11, p12, p22, False
+    c, s = np.cos(theta), np.sin(theta)
+    mergeable = True
+    for q in range(m):
+        i = pos[q]
+        d = x[i] * c + y[i] * s - rho
+        if kind == EUCLIDEAN:
+            if d != d:
+                return -2, rho, theta, p11, p12, p22, False
+            lim = threshold + per_metre * ranges[i] if per_metre != 0.0 else threshold
+            if not abs(d) <= lim:
+                mergeable = False
+        else:
+            var = c4[i, 0] * (c * c) + c4[i, 1] * (2.0 * c * s) + c4[i, 3] * (s * s)
+            h1 = y[i] * c - x[i] * s
+            var += (p22 * h1 - 2.0 * p12) * h1 + p11
+            vm = var + m2
+            if not (np.isfinite(d) and np.isfinite(vm) and vm > 0.0):
+                return -2, rho, theta, p11, p12, p22, False
+            if not d * d / vm <= limit:
+                mergeable = False
+    return 1, rho, theta, p11, p12, p22, mergeable
+
+
+KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
+           "union_test": union_test}

@@ -40,8 +40,8 @@ import numpy as np
 
 from . import _compiled
 from .errors import ConfigError, FitError, ShapeError
-from .fitting import _tls_trusted, _trusted_points
-from .gating import EuclideanGate, Gate, MahalanobisGate, accept_jointly, chi2_thresholds
+from .fitting import _TLS_EPS, _tls_trusted, _trusted_points
+from .gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, chi2_thresholds
 from .gaussian import ScanPoints, point_line_residual_variance
 from .geometry import Line, Segment, normalize_line
 from .preprocess import _cos_deg, spacing_excess
@@ -1369,6 +1369,37 @@ def _best_split(points: ScanPoints, A: FittedGroup, B: FittedGroup, min_points: 
     return int(cand[best])
 
 
+def _union_test_compiled(points: ScanPoints, union: np.ndarray, pos: np.ndarray, gate: Gate, fit: str,
+                         trusted: list[bool]) -> tuple[FittedGroup, bool] | None:
+    """The union's TLS refit and :func:`_merge_ok` in one kernel; None to run them in numpy.
+
+    Only for the TLS refit of trusted points (``trusted``: resolve_overlaps'
+    one check, made here when not yet) and the two built-in gates; None also
+    where the fit would raise or the gate meets a value it cannot judge.
+    """
+    kernels = _compiled.kernels("postprocess")
+    if kernels is None or fit != "tls" or type(gate) not in (EuclideanGate, MahalanobisGate):
+        return None
+    if not trusted:
+        trusted.append(_trusted_points(points.xy, points.cov))
+    if not trusted[0]:
+        return None
+    if type(gate) is EuclideanGate:
+        kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
+    else:
+        kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
+        m2 = float(gate.model_sigma) ** 2
+        limit = _family_threshold(float(gate.alpha), bool(gate.familywise), int(pos.size), 1)
+    ok, rho, theta, p11, p12, p22, mergeable = kernels["union_test"](
+        np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1]),
+        np.ascontiguousarray(points.cov.reshape(-1, 4)), np.ascontiguousarray(points.polar[:, 0]),
+        np.ascontiguousarray(pos, dtype=np.intp), kind, float(threshold), float(per_metre), m2, float(limit),
+        _TLS_EPS)
+    if ok != 1:
+        return None
+    return FittedGroup(union, Line(rho, theta, np.array([[p11, p12], [p12, p22]]))), bool(mergeable)
+
+
 def resolve_overlaps(
     points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
     gate: Gate | None = None, fit: str = "tls",
@@ -1493,8 +1524,13 @@ def resolve_overlaps(
         seen = merge_tests.get(union_key)
         if seen is None:
             union_pos = points.positions_of(union)
-            merged = refit(union, union_pos)
-            mergeable = no_gap(union_pos) and _merge_ok(points, union, merged.line, merge_gate, union_pos)
+            fast = _union_test_compiled(points, union, union_pos, merge_gate, fit, trusted)
+            if fast is not None:
+                merged, mergeable = fast
+                mergeable = mergeable and no_gap(union_pos)
+            else:
+                merged = refit(union, union_pos)
+                mergeable = no_gap(union_pos) and _merge_ok(points, union, merged.line, merge_gate, union_pos)
             merge_tests[union_key] = (merged.line, mergeable)
         else:
             line, mergeable = seen
