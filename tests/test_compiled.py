@@ -216,3 +216,33 @@ def test_compiled_gap_breaks_equal_numpy(seed, monkeypatch):
             np.testing.assert_array_equal(fast[0], slow[0])
             np.testing.assert_array_equal(fast[1], slow[1])
     assert slow[0].any() and slow[1].any()  # the scene has both kinds of break
+
+
+def test_compiled_union_test_equals_the_numpy_refit_and_merge_test():
+    from probseg.gating import EuclideanGate, MahalanobisGate
+    from probseg.postprocess import _fit, _merge_ok, _union_test_compiled
+
+    rng = np.random.default_rng(12)
+    points, groups = _foreign_end_groups(rng, 30)
+    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    verdicts = []
+    for gate in (EuclideanGate(0.05), EuclideanGate(0.02, per_metre=0.01), MahalanobisGate(),
+                 MahalanobisGate(alpha=0.01, model_sigma=0.01, familywise=False)):
+        for g in groups:
+            if g.size < 3:
+                continue
+            pos = points.positions_of(g)
+            fast = _union_test_compiled(points, g, pos, gate, "tls", [])
+            assert fast is not None
+            line = _fit(points.xy[pos], points.cov[pos], "tls")
+            np.testing.assert_allclose([fast[0].line.rho, fast[0].line.theta], [line.rho, line.theta],
+                                       rtol=1e-12, atol=1e-13)
+            np.testing.assert_allclose(fast[0].line.cov, line.cov, rtol=1e-9, atol=1e-22)
+            assert fast[1] == _merge_ok(points, g, line, gate, pos)
+            verdicts.append(fast[1])
+    assert any(verdicts) and not all(verdicts)
+    # A fit that would raise (coincident points) and an own gate take the numpy path.
+    twice = np.repeat(groups[0][:1], 3)
+    assert _union_test_compiled(points, twice, points.positions_of(twice), EuclideanGate(0.05), "tls", []) is None
+    assert _union_test_compiled(points, groups[0], points.positions_of(groups[0]), EuclideanGate(0.05), "eif",
+                                []) is None
