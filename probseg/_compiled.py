@@ -30,7 +30,7 @@ from typing import Any, Callable, Iterator
 
 from .errors import ProbsegWarning
 
-__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "kernels", "numpy_paths"]
+__all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "gate_parameters", "kernels", "numpy_paths"]
 
 #: The environment variable that switches the kernels off (``0``).
 ENV_SWITCH = "PROBSEG_COMPILED"
@@ -66,6 +66,24 @@ def kernels(name: str) -> dict[str, Callable[..., Any]] | None:
     or numba cannot be imported; the caller then runs its numpy path.
     """
     return None if _forced_off else _load(name)
+
+
+def gate_parameters(gate: Any, limit: float | None = None,
+                    dof: int = 1) -> tuple[int, float, float, float, float] | None:
+    """``(kind, threshold, per_metre, model_sigma^2, chi2 limit)`` of a built-in gate, as the kernels take it.
+
+    None for any other gate (a subclass included): only the two built-in
+    gates' tests are compiled. ``limit`` replaces a MahalanobisGate's
+    ``threshold(dof)`` (a family-wise level, for instance).
+    """
+    from .gating import EuclideanGate, MahalanobisGate
+
+    if type(gate) is EuclideanGate:
+        return EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
+    if type(gate) is MahalanobisGate:
+        chi2 = float(gate.threshold(dof)) if limit is None else float(limit)
+        return MAHALANOBIS, 0.0, 0.0, float(gate.model_sigma) ** 2, chi2
+    return None
 
 
 @contextlib.contextmanager

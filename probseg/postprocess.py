@@ -305,17 +305,13 @@ def _gap_breaks(
     thesis's ``continue``).
     """
     kernels = _compiled.kernels("postprocess")
-    if kernels is not None and pos.size and type(gate) in (EuclideanGate, MahalanobisGate):
-        if type(gate) is EuclideanGate:
-            kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
-        else:
-            kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
-            m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(2))
+    kernel_gate = _compiled.gate_parameters(gate, dof=2)
+    if kernels is not None and pos.size and kernel_gate is not None:
         far, gap, status = kernels["gap_breaks"](
             np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
             np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.polar[:, 1]),
-            np.ascontiguousarray(points.indices), np.ascontiguousarray(pos, dtype=np.intp), kind, float(threshold),
-            float(per_metre), m2, limit, float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid))
+            np.ascontiguousarray(points.indices), np.ascontiguousarray(pos, dtype=np.intp), *kernel_gate,
+            float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid))
         if status == _compiled.OK:
             return far, gap
     # Rows gathered once with take() (several times faster than fancy indexing), then shifted.
@@ -1378,23 +1374,19 @@ def _union_test_compiled(points: ScanPoints, union: np.ndarray, pos: np.ndarray,
     where the fit would raise or the gate meets a value it cannot judge.
     """
     kernels = _compiled.kernels("postprocess")
-    if kernels is None or fit != "tls" or type(gate) not in (EuclideanGate, MahalanobisGate):
+    joint = (_family_threshold(float(gate.alpha), bool(gate.familywise), int(pos.size), 1)
+             if type(gate) is MahalanobisGate else None)
+    kernel_gate = _compiled.gate_parameters(gate, limit=joint)
+    if kernels is None or fit != "tls" or kernel_gate is None:
         return None
     if not trusted:
         trusted.append(_trusted_points(points.xy, points.cov))
     if not trusted[0]:
         return None
-    if type(gate) is EuclideanGate:
-        kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
-    else:
-        kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
-        m2 = float(gate.model_sigma) ** 2
-        limit = _family_threshold(float(gate.alpha), bool(gate.familywise), int(pos.size), 1)
     ok, rho, theta, p11, p12, p22, mergeable = kernels["union_test"](
         np.ascontiguousarray(points.xy[:, 0]), np.ascontiguousarray(points.xy[:, 1]),
         np.ascontiguousarray(points.cov.reshape(-1, 4)), np.ascontiguousarray(points.polar[:, 0]),
-        np.ascontiguousarray(pos, dtype=np.intp), kind, float(threshold), float(per_metre), m2, float(limit),
-        _TLS_EPS)
+        np.ascontiguousarray(pos, dtype=np.intp), *kernel_gate, _TLS_EPS)
     if ok != 1:
         return None
     return FittedGroup(union, Line(rho, theta, np.array([[p11, p12], [p12, p22]]))), bool(mergeable)

@@ -91,11 +91,11 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from .. import _compiled
 from ..errors import ConfigError, NonFiniteError, ShapeError
 from ..gating import EuclideanGate, Gate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
-from .. import _compiled
 from .base import Grouping, PointGroup, as_generator
 
 __all__ = ["EM", "EMFit", "em_fit", "em_expectations", "grid_lines", "INITS"]

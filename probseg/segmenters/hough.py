@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import ConfigError, FitError, ShapeError
 from ..fitting import _TLS_EPS, _tls_trusted, _trusted_points, fit_line_tls
-from ..gating import EuclideanGate, Gate, MahalanobisGate
+from ..gating import EuclideanGate, Gate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
 from .. import _compiled
@@ -668,7 +668,7 @@ class HoughRevote(_HoughCommon):
         the error that names it.
         """
         k = _compiled.kernels("hough")
-        kernel_gate = _kernel_gate(gate)
+        kernel_gate = _compiled.gate_parameters(gate)
         if k is None or not trusted or kernel_gate is None:
             return None
         cell_cov = grid.cell_covariance()
@@ -681,15 +681,6 @@ class HoughRevote(_HoughCommon):
         groups, lines = _kernel_groups(members, bounds, params, refitted, n_groups, cell_cov)
         cell_list = [(int(i), int(j)) for i, j in cells[:n_groups].tolist()]
         return groups, lines, cell_list, votes[:n_groups].tolist(), int(n_votes), int(n_suppressed), int(n_degenerate)
-
-
-def _kernel_gate(gate: Gate) -> tuple[int, float, float, float, float] | None:
-    """``(kind, threshold, per_metre, model_sigma^2, chi2 limit)`` for the kernels; None for other gates."""
-    if type(gate) is EuclideanGate:
-        return _compiled.EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
-    if type(gate) is MahalanobisGate:
-        return _compiled.MAHALANOBIS, 0.0, 0.0, float(gate.model_sigma) ** 2, float(gate.threshold(1))
-    return None
 
 
 def _kernel_points(points: ScanPoints) -> tuple[np.ndarray, ...]:
@@ -836,7 +827,7 @@ class HoughNeighbour(_HoughCommon):
         judge (it then raises the error that names it).
         """
         k = _compiled.kernels("hough")
-        kernel_gate = _kernel_gate(gate)
+        kernel_gate = _compiled.gate_parameters(gate)
         if k is not None and trusted and kernel_gate is not None and cells and len(points):
             cell_cov = grid.cell_covariance()
             status, members, bounds, params, refitted = k["extract_cells"](

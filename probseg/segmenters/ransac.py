@@ -274,13 +274,10 @@ def _ransac_compiled_run(
     k = _compiled.kernels("ransac")
     if k is None or refit or not subset.size:
         return None
-    if type(gate) is EuclideanGate:
-        kind, threshold, per_metre, m2, limit = _compiled.EUCLIDEAN, gate.threshold, gate.per_metre, 0.0, 0.0
-    elif type(gate) is MahalanobisGate and _trusted_points(points.xy, points.cov):
-        kind, threshold, per_metre = _compiled.MAHALANOBIS, 0.0, 0.0
-        m2, limit = float(gate.model_sigma) ** 2, float(gate.threshold(1))
-    else:
+    kernel_gate = _compiled.gate_parameters(gate)
+    if kernel_gate is None or (type(gate) is MahalanobisGate and not _trusted_points(points.xy, points.cov)):
         return None
+    kind, threshold, per_metre, m2, limit = kernel_gate
     rng = stream.rng
     state = rng.bit_generator.state
     out = k["ransac"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),

@@ -204,16 +204,18 @@ def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) 
         return None
     a = np.ascontiguousarray(first, dtype=np.intp)
     b = np.ascontiguousarray(last, dtype=np.intp)
-    none = np.empty(0)
-    if type(gate) is EuclideanGate:
-        found, status = k["split_intervals"](P.x, P.y, none, none, none, P.ranges, a, b, _compiled.EUCLIDEAN,
-                                             float(gate.threshold), float(gate.per_metre), 0.0, none, _COINCIDENT)
-    elif type(gate) is MahalanobisGate:
-        limits = _joint_limits(float(gate.alpha), bool(gate.familywise), int(P.x.size))
-        found, status = k["split_intervals"](P.x, P.y, P.cxx, P.cxy, P.cyy, P.ranges, a, b, _compiled.MAHALANOBIS,
-                                             0.0, 0.0, float(gate.model_sigma) ** 2, limits, _COINCIDENT)
-    else:
+    kernel_gate = _compiled.gate_parameters(gate)
+    if kernel_gate is None:
         return None
+    kind, threshold, per_metre, m2, _ = kernel_gate
+    none = np.empty(0)
+    if kind == _compiled.EUCLIDEAN:
+        found, status = k["split_intervals"](P.x, P.y, none, none, none, P.ranges, a, b, kind, threshold,
+                                             per_metre, 0.0, none, _COINCIDENT)
+    else:
+        limits = _joint_limits(float(gate.alpha), bool(gate.familywise), int(P.x.size))
+        found, status = k["split_intervals"](P.x, P.y, P.cxx, P.cxy, P.cyy, P.ranges, a, b, kind, 0.0, 0.0, m2,
+                                             limits, _COINCIDENT)
     return found if status == _compiled.OK else None
 
 
