@@ -29,6 +29,7 @@ import warnings
 from typing import Any, Callable, Iterator
 
 from .errors import ProbsegWarning
+from .gating import EuclideanGate, MahalanobisGate
 
 __all__ = ["ENV_SWITCH", "OK", "UNJUDGED", "gate_parameters", "kernels", "numpy_paths"]
 
@@ -76,8 +77,6 @@ def gate_parameters(gate: Any, limit: float | None = None,
     gates' tests are compiled. ``limit`` replaces a MahalanobisGate's
     ``threshold(dof)`` (a family-wise level, for instance).
     """
-    from .gating import EuclideanGate, MahalanobisGate
-
     if type(gate) is EuclideanGate:
         return EUCLIDEAN, float(gate.threshold), float(gate.per_metre), 0.0, 0.0
     if type(gate) is MahalanobisGate:

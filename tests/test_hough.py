@@ -293,7 +293,7 @@ def _assert_same_groups(a, b):
 @pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(),
                                   MahalanobisGate(alpha=0.01, model_sigma=0.01)])
 @pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)}])
-def test_compiled_revote_equals_the_numpy_loop(gate, params, monkeypatch):
+def test_compiled_revote_equals_the_numpy_loop(gate, params):
     """The numba revote loop gives the numpy loop's groups, lines (to 1e-12) and diagnostics."""
     from probseg import _compiled
 

@@ -412,7 +412,7 @@ COMPILED_GATES = [EuclideanGate(0.08), EuclideanGate(0.02, per_metre=0.01), Maha
 
 
 @pytest.mark.parametrize("gate", COMPILED_GATES)
-def test_compiled_split_and_merge_equal_the_numpy_paths(gate, monkeypatch):
+def test_compiled_split_and_merge_equal_the_numpy_paths(gate):
     """The numba kernels find exactly the numpy paths' vertices, split by split and for the whole loop."""
     from probseg import _compiled as compiled
     from probseg.segmenters import split_merge as sm
@@ -442,7 +442,7 @@ def test_compiled_split_and_merge_equal_the_numpy_paths(gate, monkeypatch):
         assert info == info_numpy
 
 
-def test_compiled_split_defers_what_it_cannot_judge(monkeypatch):
+def test_compiled_split_defers_what_it_cannot_judge():
     """Zero variances (exact points, no model sigma) and other gates take the numpy path."""
     from dataclasses import dataclass
 

@@ -164,22 +164,25 @@ def _accept_matrix(
 def _ransac(
     points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
     window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters,
+    trusted: bool,
 ) -> tuple[list[tuple[np.ndarray, Line]], str]:
     """RANSAC on the points at positions ``subset`` (§5.3 pseudo-code ``RANSAC``).
+
+    ``trusted``: the gate needs variances and all points and covariances
+    passed :func:`probseg.fitting._trusted_points` (checked once per scan by
+    the caller, not per subset or batch of pairs).
 
     Returns the extracted groups (positions into ``points``, line
     hypothesis) in extraction order and why the loop stopped.
     """
     fast = _ransac_compiled_run(points, subset, gate, max_failures, min_points, window, refit, stream,
-                                batch_size, counters)
+                                batch_size, counters, trusted)
     if fast is not None:
         return fast
     xs = np.ascontiguousarray(points.xy[subset, 0])
     ys = np.ascontiguousarray(points.xy[subset, 1])
     rs = np.ascontiguousarray(points.polar[subset, 0])
     covs = points.cov[subset]
-    # Points and covariances checked once here, not per batch of pairs.
-    trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
     covs4 = covs.reshape(-1, 4)
     S3 = np.column_stack((covs[:, 0, 0], covs[:, 0, 1], covs[:, 1, 1])) if gate.needs_variance else None
     alive = np.ones(subset.size, dtype=bool)
@@ -261,7 +264,7 @@ def _ransac(
 
 def _ransac_compiled_run(
     points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
-    window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters,
+    window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters, trusted: bool,
 ) -> tuple[list[tuple[np.ndarray, Line]], str] | None:
     """:func:`_ransac` compiled (:mod:`probseg.segmenters._ransac_compiled`), or None to run the numpy loop.
 
@@ -275,7 +278,7 @@ def _ransac_compiled_run(
     if k is None or refit or not subset.size:
         return None
     kernel_gate = _compiled.gate_parameters(gate)
-    if kernel_gate is None or (type(gate) is MahalanobisGate and not _trusted_points(points.xy, points.cov)):
+    if kernel_gate is None or (type(gate) is MahalanobisGate and not trusted):
         return None
     kind, threshold, per_metre, m2, limit = kernel_gate
     rng = stream.rng
@@ -467,8 +470,9 @@ class Ransac(_RansacCommon):
         gate = self.default_gate() if gate is None else gate
         counters = _Counters()
         stream = _UniformStream(as_generator(rng))
+        trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
         found, stop = _ransac(points, np.arange(len(points)), gate, self.max_failures, self.min_points,
-                              self.pair_window, self.refit, stream, self.batch_size, counters)
+                              self.pair_window, self.refit, stream, self.batch_size, counters, trusted)
         diagnostics: dict[str, Any] = {
             "trials": counters.trials,
             "max_failures": self.max_failures,
@@ -559,9 +563,10 @@ class SplitRansac(_RansacCommon):
         stream = _UniformStream(as_generator(rng))
         found: list[tuple[np.ndarray, Line]] = []
         stops: list[str] = []
+        trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
         for a, b in zip(V[:-1].tolist(), V[1:].tolist()):
             part, stop = _ransac(points, np.arange(a, b + 1), gate, self.max_failures, self.min_points,
-                                 self.pair_window, self.refit, stream, self.batch_size, counters)
+                                 self.pair_window, self.refit, stream, self.batch_size, counters, trusted)
             found.extend(part)
             stops.append(stop)
         diagnostics: dict[str, Any] = {
