@@ -246,3 +246,33 @@ def test_compiled_union_test_equals_the_numpy_refit_and_merge_test():
     assert _union_test_compiled(points, twice, points.positions_of(twice), EuclideanGate(0.05), "tls", []) is None
     assert _union_test_compiled(points, groups[0], points.positions_of(groups[0]), EuclideanGate(0.05), "eif",
                                 []) is None
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+@pytest.mark.parametrize("wrap", [False, True])
+def test_compiled_accumulator_clusters_equal_scipy_labels(connectivity, wrap, monkeypatch):
+    """Same components and the same numbers as ``scipy.ndimage.label`` with the seam merge."""
+    from probseg.segmenters.hough import _accumulator_clusters
+
+    rng = np.random.default_rng(connectivity + 10 * wrap)
+    shapes = [(int(rng.integers(1, 14)), int(rng.integers(1, 14))) for _ in range(300)] + [(480, 180)]
+    cases = []
+    for shape in shapes:
+        acc = rng.integers(0, 20, shape)
+        if shape == (480, 180):  # sparse, as a real accumulator: a few hundred cells above 10
+            acc = np.where(rng.random(shape) < 0.01, acc + 10, 0)
+        cases.append((acc, int(rng.integers(1, 21))))
+    fast = [_accumulator_clusters(acc, t, connectivity, wrap) for acc, t in cases]
+    _numpy_only(monkeypatch)
+    with_components = 0
+    for (acc, t), (labels, count) in zip(cases, fast):
+        want, want_count = _accumulator_clusters(acc, t, connectivity, wrap)
+        assert count == want_count
+        np.testing.assert_array_equal(labels, want)
+        with_components += count > 0
+    assert with_components > 100
+    # The seam: a wall along theta = pi/2 continues at -pi/2 with rho mirrored.
+    acc = np.zeros((6, 5), dtype=np.int64)
+    acc[1, 4] = acc[4, 0] = 12
+    labels, count = _accumulator_clusters(acc, 10, connectivity, True)
+    assert count == 1 and labels[1, 4] == labels[4, 0] == 1

@@ -358,5 +358,112 @@ def vote(x, y, cos, sin, rho_min, inv_step, n_rho):
     return flat, counts
 
 
+@njit
+def _root(parent, k):
+    while parent[k] != k:
+        parent[k] = parent[parent[k]]
+        k = parent[k]
+    return k
+
+
+@njit
+def _union(parent, a, b):
+    a = _root(parent, a)
+    b = _root(parent, b)
+    if a < b:
+        parent[b] = a
+    elif b < a:
+        parent[a] = b
+
+
+@njit
+def cluster_labels(acc, n_rho, n_theta, threshold, eight, wrap):
+    # hough._cluster_labels on the cells with at least `threshold` votes:
+    # the same components (4- or 8-neighbourship, optionally across
+    # theta = +-pi/2 with rho mirrored) and the same numbers. scipy numbers
+    # the components of its extended mask (the real cells, then a ghost
+    # column that mirrors the first one) by their first cell in row-major
+    # order; the numpy path keeps the smallest number of each merged
+    # component. So a component's number follows the smallest row-major
+    # position in that extended array of its cells and their ghosts.
+    n_cells = n_rho * n_theta
+    labels = np.zeros(n_cells, dtype=np.intp)
+    on = np.empty(n_cells, dtype=np.intp)  # the cells above threshold, row-major
+    n_on = 0
+    for c in range(n_cells):
+        if acc[c] >= threshold:
+            on[n_on] = c
+            n_on += 1
+    if n_on == 0:
+        return labels, 0
+    parent = np.empty(n_on + 1, dtype=np.intp)
+    n_prov = 0
+    for q in range(n_on):
+        c = on[q]
+        i, j = c // n_theta, c % n_theta
+        best = 0
+        for di, dj in ((0, -1), (-1, 0), (-1, -1), (-1, 1)):
+            if not eight and di != 0 and dj != 0:
+                continue
+            ii, jj = i + di, j + dj
+            if ii < 0 or jj < 0 or jj >= n_theta:
+                continue
+            other = labels[ii * n_theta + jj]
+            if other == 0:
+                continue
+            if best == 0:
+                best = other
+            else:
+                _union(parent, best, other)
+        if best == 0:
+            n_prov += 1
+            parent[n_prov] = n_prov
+            best = n_prov
+        labels[c] = best
+    if wrap and n_theta >= 2:
+        last = n_theta - 1
+        for i in range(n_rho):
+            a = labels[i * n_theta + last]
+            if a == 0:
+                continue
+            for di in (-1, 0, 1):
+                if di != 0 and not eight:
+                    continue
+                k = i + di
+                if k < 0 or k >= n_rho:
+                    continue
+                b = labels[(n_rho - 1 - k) * n_theta]
+                if b != 0:
+                    _union(parent, a, b)
+    # The smallest extended row-major key of each component.
+    key = np.full(n_prov + 1, (n_rho + 1) * (n_theta + 1), dtype=np.intp)
+    for q in range(n_on):
+        c = on[q]
+        r = _root(parent, labels[c])
+        i, j = c // n_theta, c % n_theta
+        k = i * (n_theta + 1) + j
+        if wrap and n_theta >= 2 and j == 0:
+            k = min(k, (n_rho - 1 - i) * (n_theta + 1) + n_theta)
+        if k < key[r]:
+            key[r] = k
+    roots = np.empty(n_prov, dtype=np.intp)
+    keys = np.empty(n_prov, dtype=np.intp)
+    count = 0
+    for p in range(1, n_prov + 1):
+        if parent[p] == p:
+            roots[count] = p
+            keys[count] = key[p]
+            count += 1
+    order = np.argsort(keys[:count])
+    number = np.zeros(n_prov + 1, dtype=np.intp)
+    for rank in range(count):
+        number[roots[order[rank]]] = rank + 1
+    for q in range(n_on):
+        c = on[q]
+        labels[c] = number[_root(parent, labels[c])]
+    return labels, count
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote}
+KERNELS = {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote,
+           "cluster_labels": cluster_labels}

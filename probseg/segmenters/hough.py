@@ -708,6 +708,24 @@ def _kernel_groups(members: np.ndarray, bounds: np.ndarray, params: np.ndarray, 
 # --------------------------------------------------------------------------
 
 
+def _accumulator_clusters(acc: np.ndarray, vote_threshold: int, connectivity: int,
+                          wrap_theta: bool) -> tuple[np.ndarray, int]:
+    """:func:`_cluster_labels` of the cells with at least ``vote_threshold`` votes.
+
+    Compiled where numba is available (``cluster_labels`` in
+    :mod:`probseg.segmenters._hough_compiled`): it visits only the cells
+    above the threshold, a few hundred of the accumulator's 10^4-10^5, where
+    ``scipy.ndimage.label`` scans them all. The same components and numbers.
+    """
+    k = _compiled.kernels("hough")
+    if k is not None:
+        n_rho, n_theta = acc.shape
+        labels, count = k["cluster_labels"](np.ascontiguousarray(acc).ravel(), n_rho, n_theta, int(vote_threshold),
+                                            connectivity == 8, bool(wrap_theta))
+        return labels.reshape(n_rho, n_theta), int(count)
+    return _cluster_labels(acc >= vote_threshold, connectivity, wrap_theta)
+
+
 def _cluster_labels(mask: np.ndarray, connectivity: int, wrap_theta: bool) -> tuple[np.ndarray, int]:
     """Connected components of the accumulator mask, optionally across ``theta = ±pi/2``.
 
@@ -864,7 +882,7 @@ class HoughNeighbour(_HoughCommon):
         n = len(points)
         acc = acc.reshape(n_rho, n_theta)
         diagnostics["accumulator"] = acc
-        labels, count = _cluster_labels(acc >= self.vote_threshold, self.connectivity, self.wrap_theta)
+        labels, count = _accumulator_clusters(acc, self.vote_threshold, self.connectivity, self.wrap_theta)
         diagnostics["labels"] = labels
         diagnostics["n_clusters"] = count
         cells: list[tuple[int, int]] = []
