@@ -97,7 +97,10 @@ def simulated_frames(world: str, n_scans: int, seed: int = 0, sensor: SensorMode
     The corridor is driven along :func:`probseg.sim.corridor_path`; the
     laboratory and office are scanned from seeded poses around the world's
     default pose (±0.3 m, ±0.4 m, ±15°); each random-polygon scan is a new
-    polygon with 3 to 60 vertices.
+    polygon with 3 to 60 vertices, drawn uniformly. Schaefer et al. draw from
+    :data:`probseg.sim.SCHAEFER_VERTEX_COUNTS` instead, up to 180 vertices,
+    whose 2 beams per edge leave no wall that a per-wall rate can judge
+    (docs/experiments.md, "The vertex counts of random_polygons").
     """
     from .. import sim
 
