@@ -83,11 +83,13 @@ def test_not_scan_points():
         Ransac().groups([[1.0, 2.0]])
 
 
-def reference_ransac(points, gate, max_failures, min_points, rng, window=None):
+def reference_ransac(points, gate, max_failures, min_points, rng, window=None, connected=False):
     """The thesis's RANSAC loop, one trial at a time, with one rng.random(2) per trial.
 
     Lines and residual variances come from fitting.line_through_points and
-    gaussian.point_line_residual_variance, independently of ransac.py.
+    gaussian.point_line_residual_variance, independently of ransac.py. With
+    ``connected`` the consensus set is the first longest run of inliers that
+    are neighbours among the remaining points.
     """
     alive = np.arange(len(points))
     groups, failures = [], 0
@@ -105,6 +107,14 @@ def reference_ransac(points, gate, max_failures, min_points, rng, window=None):
         line = line_through_points(points.xy[p], points.xy[q], points.cov[p], points.cov[q])
         d, var = point_line_residual_variance(points.xy[alive], points.cov[alive], line.rho, line.theta, line.cov)
         ok = gate.accept(d, var if gate.needs_variance else None, ranges=points.ranges[alive])
+        if connected:
+            best = run = first = 0
+            for k in range(m):
+                run = (run + 1 if run and alive[k] - alive[k - 1] == 1 else 1) if ok[k] else 0
+                if run > best:
+                    best, first = run, k - run + 1
+            ok = np.zeros(m, dtype=bool)
+            ok[first:first + best] = True
         if ok.sum() > min_points:
             groups.append(points.indices[alive[ok]])
             alive = alive[~ok]
@@ -114,15 +124,16 @@ def reference_ransac(points, gate, max_failures, min_points, rng, window=None):
     return sorted(groups, key=lambda g: int(g[0]))
 
 
+@pytest.mark.parametrize("connected", [True, False])
 @pytest.mark.parametrize("gate", [None, MahalanobisGate(model_sigma=0.01)])
 @pytest.mark.parametrize("window", [None, 8])
-def test_batches_equal_sequential_reference(gate, window):
+def test_batches_equal_sequential_reference(gate, window, connected):
     points, _ = polygon_scan(ROOM, np.random.default_rng(21))
     for seed in range(6):
         used_gate = gate or EuclideanGate(0.06)
-        expected = reference_ransac(points, used_gate, 40, 5, np.random.default_rng(seed), window)
+        expected = reference_ransac(points, used_gate, 40, 5, np.random.default_rng(seed), window, connected)
         for batch in (1, 4, 64):
-            got = Ransac(pair_window=window, batch_size=batch).groups(points, gate, rng=seed)
+            got = Ransac(pair_window=window, batch_size=batch, connected=connected).groups(points, gate, rng=seed)
             assert len(got.groups) == len(expected)
             for g, e in zip(got.groups, expected):
                 assert np.array_equal(g.indices, e)
@@ -311,14 +322,55 @@ class _RangeGate:
 def test_range_relative_gates_match_reference(gate):
     points, _ = polygon_scan(ROOM, np.random.default_rng(22))
     for seed in range(4):
-        expected = reference_ransac(points, gate, 40, 5, np.random.default_rng(seed))
-        got = Ransac(pair_window=None).groups(points, gate, rng=seed)
-        assert [g.indices.tolist() for g in got.groups] == [e.tolist() for e in expected]
+        for connected in (True, False):
+            expected = reference_ransac(points, gate, 40, 5, np.random.default_rng(seed), None, connected)
+            got = Ransac(pair_window=None, connected=connected).groups(points, gate, rng=seed)
+            assert [g.indices.tolist() for g in got.groups] == [e.tolist() for e in expected]
+
+
+def _wall_box_wall():
+    """A wall at y = 2 seen on both sides of a box at y = 1 in front of it (beam order)."""
+    left = np.column_stack((np.linspace(2.0, 0.5, 12), np.full(12, 2.0)))
+    box = np.column_stack((np.linspace(0.25, -0.25, 6), np.full(6, 1.0)))
+    right = np.column_stack((np.linspace(-0.6, -1.2, 3), np.full(3, 2.0)))
+    xy = np.vstack((left, box, right))
+    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+    return ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+
+
+def test_connected_consensus_takes_the_run_and_leaves_the_inliers_beyond():
+    """The thesis's rule takes the wall's points behind the box with the wall; the run rule does not."""
+    points = _wall_box_wall()
+    left, right = set(range(12)), set(range(18, 21))
+    thesis_joins = 0
+    for seed in range(20):
+        for connected in (True, False):
+            grouping = Ransac(connected=connected).groups(points, rng=seed)
+            for g in grouping.groups:
+                members = set(g.indices.tolist())
+                both = bool(members & left) and bool(members & right)
+                if connected:
+                    assert not both, (seed, sorted(members))
+                    # A run: consecutive beams.
+                    assert np.all(np.diff(g.indices) == 1)
+                else:
+                    thesis_joins += both
+            if connected:
+                assert set(grouping.diagnostics["unassigned"].tolist()) >= right
+    assert thesis_joins > 10  # the thesis's rule does join them: the test can tell the two apart
+
+
+def test_connected_must_be_a_bool():
+    with pytest.raises(ConfigError, match="connected"):
+        Ransac(connected="yes")
+    with pytest.raises(ConfigError, match="connected"):
+        SplitRansac(connected=1)
 
 
 @pytest.mark.parametrize("method", ["ransac", "split_ransac"])
 @pytest.mark.parametrize("gate", [None, "mahalanobis", EuclideanGate(0.03, per_metre=0.01)])
-@pytest.mark.parametrize("params", [{}, {"pair_window": None, "batch_size": 1}])
+@pytest.mark.parametrize("params", [{}, {"pair_window": None, "batch_size": 1}, {"connected": False},
+                                    {"connected": True}])
 def test_compiled_draw_loop_equals_the_numpy_loop(method, gate, params):
     """The numba loop gives the same groups and leaves one generator, used over a sequence, in the same state."""
     from probseg import _compiled

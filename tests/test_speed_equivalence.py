@@ -29,9 +29,10 @@ The stages added later (``assign_corners``, ``trim_ends``,
 ``split_inconsistent``, ``merge_consistent`` and ``close_corners``, issue #4)
 change results on purpose; they are switched off here
 (``SegmentCriteria(consistency_gate=None, end_gate=None,
-assign_corners=False, drop_duplicates=False)``), and so is RANSAC's
+assign_corners=False, drop_duplicates=False)``), and so are RANSAC's
 default pair window (``pair_window=None``, the thesis's draw, which was the
-default then), and EM's convergence threshold (``conv_diff=0.01``, §8.1,
+default then) and its run rule (``connected=False``, the thesis's consensus
+set, the default until session 5), and EM's convergence threshold (``conv_diff=0.01``, §8.1,
 the default then) and unscaled phantom-mean test (``ep_mean_points=None``),
 so the references still check that everything else gives what it gave
 before.
@@ -51,11 +52,12 @@ from probseg.pipeline import segment
 from probseg.postprocess import SegmentCriteria
 
 #: The pipeline as it was when the references were made: without the
-#: consistency stages, RANSAC drawing its pairs from all points, and EM
-#: converging at 0.01 m with the thesis's phantom-mean test.
+#: consistency stages, RANSAC drawing its pairs from all points and taking
+#: every inlier, and EM converging at 0.01 m with the thesis's phantom-mean
+#: test.
 REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
                                      drop_duplicates=False)
-REFERENCE_PARAMS = {"ransac": {"pair_window": None}, "split_ransac": {"pair_window": None},
+REFERENCE_PARAMS = {"ransac": {"pair_window": None, "connected": False}, "split_ransac": {"pair_window": None},
                     "em": {"conv_diff": 0.01, "ep_mean_points": None}}
 
 DATA = Path(__file__).resolve().parent / "data"

@@ -12,7 +12,8 @@ generator in the same state. Within a batch it scores the trials one by one
 and stops at the first success, which is the trial the numpy loop takes.
 ``tests/test_ransac.py`` compares the two.
 
-Only ``refit=False`` (the thesis's RANSAC, the default) has a kernel.
+Only ``refit=False`` (the default) has a kernel, for both consensus rules
+(``connected``).
 Loading, switching off and the status codes: :mod:`probseg._compiled`.
 """
 
@@ -30,10 +31,12 @@ njit = numba.njit(cache=True, nogil=True)
 
 @njit
 def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, window, batch_size,
-           kind, threshold, per_metre, m2, limit, coincident, eif_coincident):
-    # _ransac with refit=False. window < 0 means None. Returns
-    # (status, stop, member positions, group bounds, line params (G, 5),
-    # buf, pos, trials, degenerate).
+           kind, threshold, per_metre, m2, limit, coincident, eif_coincident, connected):
+    # _ransac with refit=False. window < 0 means None. With `connected`,
+    # a trial's inliers are its longest run (ransac._longest_inlier_runs):
+    # the first of the longest, ended by a rejected point or by a gap in
+    # idx (an extracted point). Returns (status, stop, member positions,
+    # group bounds, line params (G, 5), buf, pos, trials, degenerate).
     n_sub = subset.size
     X = np.empty(n_sub)
     Y = np.empty(n_sub)
@@ -81,6 +84,7 @@ def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, wind
             buf = nb
             pos = 0
         hit = -1
+        hit_lo = hit_hi = 0
         deg_seen = 0
         hit_c = hit_s = hit_rho = 0.0
         C00 = C01 = C11 = 0.0
@@ -154,10 +158,26 @@ def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, wind
                 accept[q] = ok
                 if ok:
                     n_in += 1
+            run_lo, run_hi = 0, m
+            if connected:
+                n_in = 0
+                run = 0
+                for q in range(m):
+                    if not accept[q]:
+                        run = 0
+                        continue
+                    if run > 0 and idx[q] - idx[q - 1] == 1:
+                        run += 1
+                    else:
+                        run = 1
+                    if run > n_in:
+                        n_in = run
+                        run_lo, run_hi = q - run + 1, q + 1
             if n_in > min_points:
                 hit = t
                 hit_c, hit_s, hit_rho = c, s, rho
                 C00, C01, C11 = l00, l01, l11
+                hit_lo, hit_hi = run_lo, run_hi
                 break
         if hit < 0:
             pos += B
@@ -169,7 +189,7 @@ def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, wind
         pos += hit + 1
         trials += hit + 1
         n_degenerate += deg_seen
-        for q in range(m):
+        for q in range(hit_lo, hit_hi):
             if accept[q]:
                 k = idx[q]
                 alive[k] = False

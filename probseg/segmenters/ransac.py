@@ -7,6 +7,11 @@ extracts them as a group when there are more than ``min_points`` of them
 counter of consecutive failures. It stops when too few points remain or
 after ``k`` consecutive failures, with ``k`` from eq. 48.
 
+``Ransac(connected=True)``, the default, goes beyond the thesis: a trial's
+consensus set is the longest run of inliers that follow one another among
+the remaining points in beam order, and the inliers elsewhere stay for later
+lines. The thesis takes every inlier, wherever the band crosses the scan.
+
 Trials run in batches: a batch of candidate lines is scored against all
 remaining points in one array operation, and the first successful trial of
 the batch is taken. The random numbers are one stream of uniform pairs, one
@@ -131,6 +136,41 @@ def _pairs(u: np.ndarray, m: int, window: int | None) -> tuple[np.ndarray, np.nd
     return i, j
 
 
+def _links(idx: np.ndarray) -> np.ndarray:
+    """``linked[q]``: remaining points ``q - 1`` and ``q`` are neighbours in the subset (no point between was extracted)."""
+    linked = np.zeros(idx.size, dtype=bool)
+    linked[1:] = (idx[1:] - idx[:-1]) == 1
+    return linked
+
+
+def _longest_inlier_runs(accept: np.ndarray, linked: np.ndarray) -> np.ndarray:
+    """Each row's longest run of inliers that follow one another (the first of equally long ones).
+
+    Parameters
+    ----------
+    accept : ndarray of bool, shape (B, m)
+        Inlier verdicts of B trial lines for the m remaining points in beam order.
+    linked : ndarray of bool, shape (m,)
+        :func:`_links`: a run continues from point ``q - 1`` to ``q`` only
+        where no extracted point lies between them.
+
+    Returns
+    -------
+    ndarray of bool, shape (B, m)
+        ``accept`` restricted to each row's longest run.
+    """
+    B, m = accept.shape
+    if m == 0:
+        return accept
+    continues = np.zeros_like(accept)
+    continues[:, 1:] = accept[:, 1:] & accept[:, :-1] & linked[None, 1:]
+    run = np.cumsum(accept & ~continues, axis=1)  # the run number of each inlier, counted along the row
+    run[~accept] = 0
+    sizes = np.bincount((run + (m + 1) * np.arange(B)[:, None]).ravel(), minlength=B * (m + 1)).reshape(B, m + 1)
+    sizes[:, 0] = 0
+    return accept & (run == sizes.argmax(axis=1)[:, None])
+
+
 @dataclass
 class _Counters:
     trials: int = 0
@@ -164,19 +204,20 @@ def _accept_matrix(
 def _ransac(
     points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
     window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters,
-    trusted: bool,
+    trusted: bool, connected: bool = False,
 ) -> tuple[list[tuple[np.ndarray, Line]], str]:
     """RANSAC on the points at positions ``subset`` (§5.3 pseudo-code ``RANSAC``).
 
     ``trusted``: the gate needs variances and all points and covariances
     passed :func:`probseg.fitting._trusted_points` (checked once per scan by
-    the caller, not per subset or batch of pairs).
+    the caller, not per subset or batch of pairs). ``connected``: a trial's
+    consensus set is its longest run of inliers (:func:`_longest_inlier_runs`).
 
     Returns the extracted groups (positions into ``points``, line
     hypothesis) in extraction order and why the loop stopped.
     """
     fast = _ransac_compiled_run(points, subset, gate, max_failures, min_points, window, refit, stream,
-                                batch_size, counters, trusted)
+                                batch_size, counters, trusted, connected)
     if fast is not None:
         return fast
     xs = np.ascontiguousarray(points.xy[subset, 0])
@@ -196,6 +237,7 @@ def _ransac(
             idx = np.flatnonzero(alive)
             m = idx.size
             X, Y, R = xs[idx], ys[idx], rs[idx]
+            linked = _links(idx) if connected else None
             changed = False
         if m <= min_points:
             # No consensus set can exceed min_points any more; the thesis stops
@@ -235,6 +277,8 @@ def _ransac(
         else:
             accept = _accept_matrix(gate, d, X, Y, None if S3 is None else S3[idx], R, c, s, C)
         accept[degenerate] = False
+        if linked is not None:
+            accept = _longest_inlier_runs(accept, linked)
         success = accept.sum(axis=1) > min_points
         if not success.any():
             stream.consume(B)
@@ -253,7 +297,8 @@ def _ransac(
             line_theta = math.pi
         line = Line(float(rho[t]), line_theta, C[t].copy() if C is not None else np.zeros((2, 2)))
         if refit:
-            members, line = _refit(points, subset, idx, members, line, gate, min_points, counters, X, Y, R, S3)
+            members, line = _refit(points, subset, idx, members, line, gate, min_points, counters, X, Y, R, S3,
+                                   linked)
         alive[idx[members]] = False
         changed = True
         out.append((subset[idx[members]], line))
@@ -265,6 +310,7 @@ def _ransac(
 def _ransac_compiled_run(
     points: ScanPoints, subset: np.ndarray, gate: Gate, max_failures: int, min_points: int,
     window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters, trusted: bool,
+    connected: bool,
 ) -> tuple[list[tuple[np.ndarray, Line]], str] | None:
     """:func:`_ransac` compiled (:mod:`probseg.segmenters._ransac_compiled`), or None to run the numpy loop.
 
@@ -287,7 +333,8 @@ def _ransac_compiled_run(
                       np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(subset, dtype=np.intp), rng,
                       np.ascontiguousarray(stream.buf, dtype=np.float64), int(stream.pos), int(max_failures),
                       int(min_points), -1 if window is None else int(window), int(batch_size), kind,
-                      float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps))
+                      float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps),
+                      bool(connected))
     status, stop, members, bounds, params, n_groups, buf, pos, trials, degenerate = out
     if status != _compiled.OK:
         rng.bit_generator.state = state
@@ -306,18 +353,21 @@ def _ransac_compiled_run(
 def _refit(
     points: ScanPoints, subset: np.ndarray, idx: np.ndarray, members: np.ndarray, line: Line, gate: Gate,
     min_points: int, counters: _Counters, X: np.ndarray, Y: np.ndarray, R: np.ndarray, S3: np.ndarray | None,
+    linked: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Line]:
     """Refit the consensus set by TLS and collect the remaining points again.
 
     Not in the thesis (its RANSAC keeps the pair's line); common practice,
     as an option. The new set replaces the old one only when it still has
-    more than ``min_points`` points.
+    more than ``min_points`` points. With ``linked`` (``connected=True``) the
+    new set is again the longest run of inliers.
     """
     pos = subset[idx[members]]
     fitted = fit_line_tls(points.xy[pos], points.cov[pos])
     c, s = np.array([math.cos(fitted.theta)]), np.array([math.sin(fitted.theta)])
     d = (c[:, None] * X[None, :] + s[:, None] * Y[None, :] - fitted.rho)
-    accept = _accept_matrix(gate, d, X, Y, S3[idx] if S3 is not None else None, R, c, s, fitted.cov[None])[0]
+    accept = _accept_matrix(gate, d, X, Y, S3[idx] if S3 is not None else None, R, c, s, fitted.cov[None])
+    accept = (_longest_inlier_runs(accept, linked) if linked is not None else accept)[0]
     if int(accept.sum()) > min_points:
         counters.refits_kept += 1
         return accept, fitted
@@ -359,6 +409,8 @@ def _check_common(obj: Any) -> None:
         raise ConfigError(f"{cls}.pair_window must be None or an integer >= 1, got {obj.pair_window!r}")
     if int(obj.batch_size) != obj.batch_size or obj.batch_size < 1:
         raise ConfigError(f"{cls}.batch_size must be an integer >= 1, got {obj.batch_size!r}")
+    if not isinstance(obj.connected, (bool, np.bool_)):
+        raise ConfigError(f"{cls}.connected must be True or False, got {obj.connected!r}")
 
 
 def _grouping(points: ScanPoints, found: list[tuple[np.ndarray, Line]], diagnostics: dict[str, Any]) -> Grouping:
@@ -411,6 +463,20 @@ class Ransac(_RansacCommon):
     refit : bool
         Not in the thesis, off by default: refit the consensus set by total
         least squares and collect the remaining points again against the fit.
+    connected : bool
+        Not in the thesis, on by default: a trial's consensus set is its
+        longest run of inliers that follow one another among the remaining
+        points in beam order; a rejected point, or one an earlier group
+        took, ends a run. The inliers elsewhere, where the band merely
+        crosses the scan, stay for later lines; with the thesis's rule
+        (``False``) they go with the line and the shared postprocessing
+        drops them as small pieces (RANSAC's groups held 54 pieces a csail
+        scan, 2394 of 3221 below 5 points). Measured (issue #4 acceptance,
+        TP / FP): random polygons 0.770 / 0.169 -> 0.922 / 0.115, laboratory
+        TP 0.957 -> 1.0, office FP 0.021 -> 0.005; on the first 60 scans of
+        aces, csail, intel and freiburg-079 more points used (0.41 -> 0.47 on
+        aces) and the ray RMSE of Schaefer et al. 0.07 -> 0.02 m (aces) and
+        0.82 -> 0.15 m (csail).
     batch_size : int
         First batch of trials scored at once after each success; it doubles
         on every failed batch. A speed knob only: the result does not depend
@@ -440,6 +506,7 @@ class Ransac(_RansacCommon):
     max_trials: int | None = None
     pair_window: int | None = 10
     refit: bool = False
+    connected: bool = True
     batch_size: int = 4
 
     name: ClassVar[str] = "ransac"
@@ -472,7 +539,8 @@ class Ransac(_RansacCommon):
         stream = _UniformStream(as_generator(rng))
         trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
         found, stop = _ransac(points, np.arange(len(points)), gate, self.max_failures, self.min_points,
-                              self.pair_window, self.refit, stream, self.batch_size, counters, trusted)
+                              self.pair_window, self.refit, stream, self.batch_size, counters, trusted,
+                              self.connected)
         diagnostics: dict[str, Any] = {
             "trials": counters.trials,
             "max_failures": self.max_failures,
@@ -498,6 +566,13 @@ class SplitRansac(_RansacCommon):
     ----------
     dist_eps, min_points, max_trials, pair_window, refit, batch_size
         As :class:`Ransac`.
+    connected : bool
+        As :class:`Ransac`, but off by default, as in the thesis: the coarse
+        split already keeps a consensus set inside one stretch of the scan,
+        and with the k = 3 failures of ``omega = 0.8`` the run rule ends the
+        search in a cluttered coarse group early (office TP 0.983 -> 0.846,
+        while the random polygons' FP went 0.167 -> 0.108 and TP 0.782 ->
+        0.757).
     omega, z : float
         §8.1: 0.8 and 0.9, giving k = 3.
     split_threshold : float
@@ -528,6 +603,7 @@ class SplitRansac(_RansacCommon):
     max_trials: int | None = None
     pair_window: int | None = 10
     refit: bool = False
+    connected: bool = False
     batch_size: int = 4
     coarse_gate: Gate | None = None
 
@@ -566,7 +642,8 @@ class SplitRansac(_RansacCommon):
         trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
         for a, b in zip(V[:-1].tolist(), V[1:].tolist()):
             part, stop = _ransac(points, np.arange(a, b + 1), gate, self.max_failures, self.min_points,
-                                 self.pair_window, self.refit, stream, self.batch_size, counters, trusted)
+                                 self.pair_window, self.refit, stream, self.batch_size, counters, trusted,
+                                 self.connected)
             found.extend(part)
             stops.append(stop)
         diagnostics: dict[str, Any] = {
