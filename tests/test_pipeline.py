@@ -141,7 +141,6 @@ KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
     ("random_polygons", "hough_revote-euclidean"),
     ("random_polygons", "hough_neighbour-euclidean"),
     ("random_polygons", "em-euclidean"),
-    ("random_polygons", "split_merge-mahalanobis"),
 }
 
 

@@ -70,6 +70,7 @@ def test_registry_and_class_attributes():
 @pytest.mark.parametrize("kwargs", [
     {"split_threshold": 0.0}, {"split_threshold": float("nan")}, {"merge": "best"},
     {"merge_angle_deg": -1.0}, {"max_iterations": -1}, {"max_iterations": 1.5}, {"min_points": 1},
+    {"two_line_test": 1}, {"two_line_test": "yes"},
 ])
 def test_bad_config(kwargs):
     with pytest.raises(ConfigError):
@@ -225,6 +226,64 @@ def test_mahalanobis_split_decision_matches_chi_square():
                 far = 1 + int(np.argmax(np.where(rejected, np.abs(d), -1.0)))
                 assert far in new.tolist()
     assert chi2_threshold(sidak_alpha(0.05, 10), 1) > 3.85
+
+
+def _bent_wall(rng, n, turn_deg, rho=7.0):
+    """n beams 1° apart (Schaefer et al.'s sensor) on a wall rho away, turned by turn_deg after its middle beam."""
+    from probseg.sim.worlds import RANDOM_POLYGON_SENSOR as sensor
+
+    phi = np.deg2rad(np.arange(n) - n // 2)
+    k = n // 2
+    r = rho / np.cos(phi)
+    th = np.deg2rad(turn_deg)
+    corner = r[k] * np.array([np.cos(phi[k]), np.sin(phi[k])])
+    r = np.where(np.arange(n) > k, (corner @ [np.cos(th), np.sin(th)]) / np.cos(phi - th), r)
+    r = r + rng.normal(0.0, sensor.sigma_range, n)
+    phi = phi + rng.normal(0.0, sensor.sigma_bearing, n)
+    return ScanPoints.from_polar(r, phi, sensor.polar_covariances(r)), k
+
+
+def test_two_line_test_keeps_its_level_on_straight_walls():
+    """One test per interval: a straight wall is cut at about alpha or less, however many points it has."""
+    gate = MahalanobisGate(alpha=0.05, model_sigma=0.0)
+    for n in (10, 30, 80):
+        rng = np.random.default_rng(n)
+        extra = 0
+        for _ in range(400):
+            points, _ = _bent_wall(rng, n, 0.0)
+            extra += split_intervals(points, gate, 0, n - 1, two_line=True).size > split_intervals(
+                points, gate, 0, n - 1).size
+        assert extra / 400 <= 0.06, (n, extra)
+
+
+def test_two_line_test_finds_shallow_corners_the_chord_test_passes():
+    """A 6° turn between two 15-point runs at 7 m (3 cm noise): the chord test alone often misses it."""
+    gate = MahalanobisGate(alpha=0.05, model_sigma=0.01)
+    rng = np.random.default_rng(1)
+    chord = both = 0
+    for _ in range(100):
+        points, k = _bent_wall(rng, 30, 6.0)
+        chord += bool(np.any(np.abs(split_intervals(points, gate, 0, 29) - k) <= 2))
+        both += bool(np.any(np.abs(split_intervals(points, gate, 0, 29, two_line=True) - k) <= 2))
+    assert both >= chord + 10, (chord, both)
+    # The segmenter uses it with a Mahalanobis gate by default, and never with a Euclidean one.
+    points, _ = _bent_wall(np.random.default_rng(2), 30, 0.0)
+    for g in (None, EuclideanGate(0.08)):
+        assert np.array_equal(SplitMerge().polyline(points, g)[0], SplitMerge(two_line_test=False).polyline(points, g)[0])
+
+
+def test_two_line_gain_is_the_residual_sum_difference():
+    """_two_line_gain: T(one line) - T(left) - T(right), with T the postprocessing's consistency statistic."""
+    from probseg.postprocess import _residual_sums
+    from probseg.segmenters import split_merge as sm
+
+    points, k = _bent_wall(np.random.default_rng(3), 30, 8.0)
+    gate = MahalanobisGate(alpha=0.05, model_sigma=0.01)
+    cache = sm._Cache(points, True)
+    flat = np.r_[np.arange(30), np.arange(k + 1), np.arange(k, 30)]
+    T = _residual_sums(points, flat, np.array([0, 30, 30 + k + 1, flat.size]), gate)
+    assert sm._two_line_gain(cache, 1e-4, 0, k, 29) == pytest.approx(T[0] - T[1] - T[2], rel=1e-9)
+    assert sm._run_residual_sum(cache, 1e-4, 3, 4) == 0.0
 
 
 def test_mne_definition():
@@ -390,6 +449,9 @@ def test_level_by_level_split_equals_the_stack(gate):
         a, b = np.array([0, 10]), np.array([len(points) - 1, 40])
         np.testing.assert_array_equal(sm._split_levels(cache, gate, a[:1], b[:1]), sm._split_each(cache, gate, a[:1], b[:1]))
         np.testing.assert_array_equal(sm._split_levels(cache, gate, a[1:], b[1:]), sm._split_each(cache, gate, a[1:], b[1:]))
+        for i in (slice(0, 1), slice(1, 2)):
+            np.testing.assert_array_equal(sm._split_levels(cache, gate, a[i], b[i], True),
+                                          sm._split_each(cache, gate, a[i], b[i], True))
 
 
 def _compiled_cases():
@@ -428,6 +490,9 @@ def test_compiled_split_and_merge_equal_the_numpy_paths(gate):
         fast = sm._split_compiled(cache, gate, a, b)
         assert fast is not None
         np.testing.assert_array_equal(fast, numpy_split(cache, gate, a, b))
+        fast = sm._split_compiled(cache, gate, a, b, True)  # the two-line test (Mahalanobis gates only)
+        assert fast is not None
+        np.testing.assert_array_equal(fast, numpy_split(cache, gate, a, b, True))
         vertices = sm._split_polyline(cache, gate, n)
         fast_merge = sm._merge_mne(cache, vertices)
         with compiled.numpy_paths():

@@ -28,12 +28,51 @@ njit = numba.njit(cache=True, nogil=True)
 
 
 @njit
-def farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_metre, m2, limit, coincident_tol):
+def run_residual_sum(x, y, cxx, cxy, cyy, m2, lo, hi):
+    # split_merge._run_residual_sum: sum of d^2 / (n^T S n + m2) of points
+    # lo..hi about their TLS line, the same formulas in the same order (its
+    # running sums are this loop's); 0 for two points or fewer. NaN for a
+    # value the numpy path must judge (a non-positive or non-finite variance).
+    n = hi - lo + 1
+    if n <= 2:
+        return 0.0
+    mx = 0.0
+    my = 0.0
+    for i in range(lo, hi + 1):
+        mx += x[i]
+        my += y[i]
+    mx = mx / n
+    my = my / n
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for i in range(lo, hi + 1):
+        qx, qy = x[i] - mx, y[i] - my
+        sxx += qx * qx
+        sxy += qx * qy
+        syy += qy * qy
+    theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+    c, s = np.cos(theta), np.sin(theta)
+    total = 0.0
+    for i in range(lo, hi + 1):
+        d = (x[i] - mx) * c + (y[i] - my) * s
+        var = cxx[i] * (c * c) + cxy[i] * (2.0 * c * s) + cyy[i] * (s * s) + m2
+        if not (np.isfinite(var) and var > 0.0):
+            return np.nan
+        total += d * d / var
+    return total
+
+
+@njit
+def farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_metre, m2, limit, coincident_tol,
+                      two_line, two_line_limit):
     # One interval's test: the farthest interior point the gate rejects
     # against the chord, -1 when it accepts them all, or -2 for a value it
     # cannot judge. Euclidean as split_merge._split_each; Mahalanobis as
     # _split_levels with the two-point EIF chord of _two_point_lines, the
-    # same formulas in the same order of operations.
+    # same formulas in the same order of operations. two_line: where the
+    # chord test accepts every point, the two-line test at the farthest one
+    # (split_merge._two_line_gain against two_line_limit).
     xa, ya, xb, yb = x[a], y[a], x[b], y[b]
     length = np.hypot(xb - xa, yb - ya)
     scale = max(max(abs(xa), abs(ya)), max(abs(xb), abs(yb)))
@@ -71,6 +110,8 @@ def farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_me
     c00 = (Rb * ua * ua + Ra * ub * ub) / L2
     c01 = (Rb * ua + Ra * ub) / L2
     c11 = (Ra + Rb) / L2
+    far = -1
+    far_dist = -1.0
     for i in range(a + 1, b):
         d = x[i] * c + y[i] * s - rho
         h1 = y[i] * c - x[i] * s
@@ -83,16 +124,28 @@ def farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_me
         if not d * d / vm <= limit and dist > best:
             best = dist
             v = i
+        if dist > far_dist:
+            far_dist = dist
+            far = i
+    if v < 0 and two_line:
+        one = run_residual_sum(x, y, cxx, cxy, cyy, m2, a, b)
+        left = run_residual_sum(x, y, cxx, cxy, cyy, m2, a, far)
+        right = run_residual_sum(x, y, cxx, cxy, cyy, m2, far, b)
+        if one != one or left != left or right != right:
+            return -2
+        if one - left - right > two_line_limit:
+            return far
     return v
 
 
 @njit
 def split_intervals(x, y, cxx, cxy, cyy, ranges, first, last, kind, threshold, per_metre, m2, limits,
-                    coincident_tol):
+                    coincident_tol, two_line, two_line_limit):
     # split_merge._split: an explicit stack; the farthest rejected point of
     # an interval splits it, and both halves are tested in turn. The
     # vertices do not depend on the order, they are sorted at the end.
-    # limits[L]: the Mahalanobis gate's chi-square limit for L interior points.
+    # limits[L]: the Mahalanobis gate's chi-square limit for L interior points;
+    # two_line, two_line_limit: the two-line test (Mahalanobis only).
     found = np.empty(x.size, dtype=np.intp)
     n_found = 0
     stack_a = np.empty(x.size + first.size, dtype=np.intp)
@@ -110,7 +163,7 @@ def split_intervals(x, y, cxx, cxy, cyy, ranges, first, last, kind, threshold, p
             continue
         limit = limits[b - a - 1] if kind == MAHALANOBIS else 0.0
         v = farthest_rejected(x, y, cxx, cxy, cyy, ranges, a, b, kind, threshold, per_metre, m2, limit,
-                              coincident_tol)
+                              coincident_tol, two_line and kind == MAHALANOBIS, two_line_limit)
         if v == -2:
             return found[:0], UNJUDGED
         if v < 0:

@@ -30,7 +30,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import ConfigError, InvalidInputError
-from ..gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, sidak_alpha
+from ..gating import (EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, chi2_threshold,
+                      sidak_alpha)
 from ..gaussian import ScanPoints
 from ..geometry import angle_difference
 from .. import _compiled
@@ -114,7 +115,52 @@ def _interior(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     return pos, seg, offsets, total
 
 
-def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+def _run_residual_sum(P: _Cache, m2: float, lo: int, hi: int) -> float:
+    """``T = sum_i d_i^2 / (n^T S_i n + m2)`` of points ``lo .. hi`` about their own TLS line.
+
+    The statistic of :func:`probseg.postprocess.split_inconsistent` (the
+    total-least-squares line of eq. 12, each residual over its variance along
+    the normal, ``model_sigma**2`` added) for one run of the polyline: chi-square
+    with ``n - 2`` degrees of freedom when the points lie on one line. 0 for
+    two points or fewer (a line through them is exact). The sums are
+    running sums (``cumsum``), in the order of the compiled kernel's loop, so
+    that both paths give the same value to the last bit.
+    """
+    n = hi - lo + 1
+    if n <= 2:
+        return 0.0
+    x, y = P.x[lo: hi + 1], P.y[lo: hi + 1]
+    mx, my = float(np.cumsum(x)[-1]) / n, float(np.cumsum(y)[-1]) / n
+    qx, qy = x - mx, y - my
+    sxx, sxy, syy = float(np.cumsum(qx * qx)[-1]), float(np.cumsum(qx * qy)[-1]), float(np.cumsum(qy * qy)[-1])
+    theta = 0.5 * math.atan2(-2.0 * sxy, -(sxx - syy))
+    c, s = math.cos(theta), math.sin(theta)
+    d = qx * c + qy * s
+    var = P.cxx[lo: hi + 1] * (c * c) + P.cxy[lo: hi + 1] * (2.0 * c * s) + P.cyy[lo: hi + 1] * (s * s) + m2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # A point without variance along the normal counts as on the line only when it is.
+        terms = np.where(var > 0.0, d * d / var, np.where(d == 0.0, 0.0, np.inf))
+    return float(np.cumsum(terms)[-1])
+
+
+def _two_line_gain(P: _Cache, m2: float, a: int, v: int, b: int) -> float:
+    """How much better two lines meeting at point ``v`` fit ``a .. b`` than one line.
+
+    ``T(a..b) - T(a..v) - T(v..b)`` with ``T`` of :func:`_run_residual_sum`:
+    the likelihood-ratio statistic (``-2 log`` of the Gaussian likelihood
+    ratio, the variances held fixed) of one line against two lines that share
+    the vertex ``v``, the polyline model of the split (§5.2).
+    """
+    return _run_residual_sum(P, m2, a, b) - _run_residual_sum(P, m2, a, v) - _run_residual_sum(P, m2, v, b)
+
+
+def _two_line_limit(gate: MahalanobisGate) -> float:
+    """The χ² limit of the two-line test: 2 degrees of freedom at the gate's level α."""
+    return chi2_threshold(float(gate.alpha), 2)
+
+
+def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray,
+                two_line: bool = False) -> np.ndarray:
     """Split intervals ``[first[i], last[i]]`` with an explicit stack (§5.2).
 
     Per interval this is the thesis's ``findMaximum`` plus the gate: a few
@@ -122,11 +168,17 @@ def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> n
     breadth-first version that handles all intervals of a recursion level in
     one array pass measured 2-3 times slower on 361-beam scans: a scan has
     only tens of intervals, so per-call overhead dominates.)
+
+    ``two_line`` (a :class:`~probseg.gating.MahalanobisGate` only) adds the
+    two-line test of :func:`split_intervals` where the chord test accepts.
     """
     x, y, ranges = P.x, P.y, P.ranges
     found: list[int] = []
     stack = list(zip(first.tolist(), last.tolist()))
     needs_variance = gate.needs_variance
+    two_line = bool(two_line) and needs_variance and isinstance(gate, MahalanobisGate)
+    if two_line:
+        m2, lr_limit = float(gate.model_sigma) ** 2, _two_line_limit(gate)
     # A plain absolute threshold needs no acceptance array: the farthest
     # point is rejected exactly when any point is (the thesis's findMaximum).
     absolute = gate.threshold if isinstance(gate, EuclideanGate) and gate.per_metre == 0.0 else None
@@ -164,10 +216,16 @@ def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> n
                 continue
             accepted = np.asarray(accept_jointly(gate, dist, ranges=ranges[a + 1: b]), dtype=bool)
         if accepted.all():
-            continue
-        # The farthest rejected point; argmax keeps the first maximum, as
-        # findMaximum's strict '>' does.
-        v = a + 1 + int(np.where(accepted, -1.0, dist).argmax())
+            if not (two_line and length > _COINCIDENT * max(abs(xa), abs(ya), abs(xb), abs(yb))):
+                continue
+            # The two-line test at the farthest point (first maximum, as below).
+            v = a + 1 + int(dist.argmax())
+            if not _two_line_gain(P, m2, a, v, b) > lr_limit:
+                continue
+        else:
+            # The farthest rejected point; argmax keeps the first maximum, as
+            # findMaximum's strict '>' does.
+            v = a + 1 + int(np.where(accepted, -1.0, dist).argmax())
         found.append(v)
         stack.append((v, b))
         stack.append((a, v))
@@ -175,8 +233,11 @@ def _split_each(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> n
     return np.asarray(found, dtype=np.intp)
 
 
-def _split(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+def _split(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray, two_line: bool = False) -> np.ndarray:
     """Split intervals: compiled for the built-in gates, else level by level or one by one.
+
+    ``two_line`` adds the two-line test of :func:`split_intervals` (for a
+    :class:`~probseg.gating.MahalanobisGate`; ignored for any other gate).
 
     The compiled kernels (:mod:`probseg.segmenters._split_merge_compiled`) find the same
     vertices as the numpy paths below. Of those, measured on 40 csail scans:
@@ -185,15 +246,17 @@ def _split(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.nda
     one from 1.4 to 2.1 ms (the merge loop re-splits a few intervals at a
     time, where per-level overhead dominates).
     """
-    fast = _split_compiled(P, gate, first, last)
+    two_line = bool(two_line) and isinstance(gate, MahalanobisGate)
+    fast = _split_compiled(P, gate, first, last, two_line)
     if fast is not None:
         return fast
     if isinstance(gate, MahalanobisGate):
-        return _split_levels(P, gate, first, last)
-    return _split_each(P, gate, first, last)
+        return _split_levels(P, gate, first, last, two_line)
+    return _split_each(P, gate, first, last, two_line)
 
 
-def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) -> np.ndarray | None:
+def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray,
+                    two_line: bool = False) -> np.ndarray | None:
     """The compiled split for exactly the built-in gates; None to take a numpy path.
 
     None also when the kernel met a value it cannot judge (a NaN residual, a
@@ -211,11 +274,12 @@ def _split_compiled(P: _Cache, gate: Gate, first: np.ndarray, last: np.ndarray) 
     none = np.empty(0)
     if kind == _compiled.EUCLIDEAN:
         found, status = k["split_intervals"](P.x, P.y, none, none, none, P.ranges, a, b, kind, threshold,
-                                             per_metre, 0.0, none, _COINCIDENT)
+                                             per_metre, 0.0, none, _COINCIDENT, False, 0.0)
     else:
         limits = _joint_limits(float(gate.alpha), bool(gate.familywise), int(P.x.size))
+        two = bool(two_line) and isinstance(gate, MahalanobisGate)
         found, status = k["split_intervals"](P.x, P.y, P.cxx, P.cxy, P.cyy, P.ranges, a, b, kind, 0.0, 0.0, m2,
-                                             limits, _COINCIDENT)
+                                             limits, _COINCIDENT, two, _two_line_limit(gate) if two else 0.0)
     return found if status == _compiled.OK else None
 
 
@@ -263,16 +327,21 @@ def _two_point_lines(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndar
 
 
 def _split_levels(P: _Cache, gate: EuclideanGate | MahalanobisGate, first: np.ndarray,
-                  last: np.ndarray) -> np.ndarray:
+                  last: np.ndarray, two_line: bool = False) -> np.ndarray:
     """:func:`_split_each`, all open intervals of one recursion level in one array pass.
 
     The intervals are independent, so testing them level by level finds the
     same split points as the stack. A 361-beam scan has about a hundred
     interval tests; batching them replaces a hundred rounds of small numpy
-    calls by about ten rounds of larger ones.
+    calls by about ten rounds of larger ones. The two-line test (``two_line``,
+    a Mahalanobis gate only) runs interval by interval on those the chord
+    test accepts.
     """
     x, y, ranges = P.x, P.y, P.ranges
     needs_variance = gate.needs_variance
+    two_line = bool(two_line) and needs_variance and isinstance(gate, MahalanobisGate)
+    if two_line:
+        m2, lr_limit = float(gate.model_sigma) ** 2, _two_line_limit(gate)
     found: list[np.ndarray] = []
     a, b = np.asarray(first, dtype=np.intp), np.asarray(last, dtype=np.intp)
     while a.size:
@@ -315,9 +384,18 @@ def _split_levels(P: _Cache, gate: EuclideanGate | MahalanobisGate, first: np.nd
             dist = np.where(on, np.hypot(xs - xa[seg], ys - ya[seg]), dist)
             accepted = np.where(on, dist == 0.0, accepted)
         split = ~np.logical_and.reduceat(accepted, offsets)
+        by_lines = np.zeros(a.size, dtype=bool)
+        if two_line:
+            # Where the chord test accepts: the two-line test at the farthest point (its first maximum).
+            far = np.maximum.reduceat(dist, offsets)
+            for i in np.flatnonzero(~split & ~coincident).tolist():
+                lo = int(offsets[i])
+                v_i = int(a[i]) + 1 + int(np.flatnonzero(dist[lo: lo + int(b[i] - a[i]) - 1] == far[i])[0])
+                by_lines[i] = _two_line_gain(P, m2, int(a[i]), v_i, int(b[i])) > lr_limit
+            split |= by_lines
         if not split.any():
             break
-        score = np.where(accepted, -1.0, dist)
+        score = np.where(accepted & ~by_lines[seg], -1.0, dist)
         best = np.maximum.reduceat(score, offsets)
         # The first maximum in each interval, as findMaximum's strict '>' keeps.
         hits = np.flatnonzero((score == best[seg]) & split[seg])
@@ -336,7 +414,7 @@ def _joint_threshold(gate: MahalanobisGate, n: int) -> float:
     return _family_threshold(float(gate.alpha), bool(gate.familywise), n, 1)
 
 
-def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any) -> np.ndarray:
+def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any, two_line: bool = False) -> np.ndarray:
     """New vertices from splitting intervals of the polyline (§5.2, Polyline Splitting).
 
     Each interval ``[first[i], last[i]]`` (positions into ``points``) is split
@@ -357,6 +435,26 @@ def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any) -> np
     interval is split at the point farthest from the endpoints unless all of
     its points coincide.
 
+    With ``two_line`` and a :class:`~probseg.gating.MahalanobisGate`, an
+    interval whose chord test accepts every point is still split at its
+    farthest point ``v`` when two lines meeting there fit significantly better
+    than one: ``T(a..b) - T(a..v) - T(v..b) > chi2_{1-alpha, 2}``, with ``T``
+    the normalised residual sum about a run's own TLS line (eq. 12; the point
+    variances along the normal plus ``model_sigma**2``, as in
+    :func:`probseg.postprocess.split_inconsistent`). That is the
+    likelihood-ratio test of the polyline model of §5.2 (one line against two
+    sharing the vertex), at the gate's level ``alpha``. Not in the thesis.
+    The chord test judges one point against a chord through two noisy
+    endpoints, so at the Šidák level it needs a deviation of several σ at a
+    single point; the two-line test pools the evidence of every point of the
+    run, so it finds the shallow corners between runs of ten or more points
+    that the chord test passes. A run of one line is cut by it at about the
+    nominal rate, whatever its length: it is one test per interval, not one
+    per point (simulated straight walls of 8-100 points at α = 0.05: 2-4.5 %,
+    tests/test_split_merge.py). The statistic of a fixed vertex would be
+    χ² with 1 degree of freedom; the second one pays for the vertex being
+    chosen from the data.
+
     Parameters
     ----------
     points : ScanPoints
@@ -365,6 +463,9 @@ def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any) -> np
         The split decision; a point the gate accepts does not cause a split.
     first, last : array_like of int
         Interval endpoints, positions into ``points``.
+    two_line : bool
+        Add the two-line test (a MahalanobisGate only; ignored otherwise).
+        :class:`SplitMerge` does by default (``two_line_test``).
 
     Returns
     -------
@@ -374,11 +475,13 @@ def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any) -> np
     """
     a = np.atleast_1d(np.asarray(first, dtype=np.intp))
     b = np.atleast_1d(np.asarray(last, dtype=np.intp))
-    return _split(_Cache(points, gate.needs_variance), gate, a, b)
+    return _split(_Cache(points, gate.needs_variance), gate, a, b, two_line)
 
 
-def split_polyline(points: ScanPoints, gate: Gate) -> np.ndarray:
+def split_polyline(points: ScanPoints, gate: Gate, two_line: bool = False) -> np.ndarray:
     """Vertices of the split polyline from the first to the last point (§5.2).
+
+    ``two_line``: as in :func:`split_intervals`.
 
     Returns
     -------
@@ -386,13 +489,13 @@ def split_polyline(points: ScanPoints, gate: Gate) -> np.ndarray:
         Sorted positions into ``points``, starting with 0 and ending with
         ``len(points) - 1``; just ``[0]`` for one point, empty for none.
     """
-    return _split_polyline(_Cache(points, gate.needs_variance), gate, len(points))
+    return _split_polyline(_Cache(points, gate.needs_variance), gate, len(points), two_line)
 
 
-def _split_polyline(P: _Cache, gate: Gate, n: int) -> np.ndarray:
+def _split_polyline(P: _Cache, gate: Gate, n: int, two_line: bool = False) -> np.ndarray:
     if n < 2:
         return np.arange(n, dtype=np.intp)
-    inner = _split(P, gate, np.array([0], dtype=np.intp), np.array([n - 1], dtype=np.intp))
+    inner = _split(P, gate, np.array([0], dtype=np.intp), np.array([n - 1], dtype=np.intp), two_line)
     return np.concatenate(([0], inner, [n - 1])).astype(np.intp)
 
 
@@ -609,6 +712,16 @@ class SplitMerge:
         diagnostics. The default 3 drops only the two-point polyline edges
         that bridge a jump between two objects: any two points fit a line
         exactly, so such an edge carries no segment.
+    two_line_test : bool
+        With a :class:`~probseg.gating.MahalanobisGate`: also split an
+        interval that the chord test accepts when two lines meeting at its
+        farthest point fit significantly better than one (the likelihood-ratio
+        test of :func:`split_intervals`, at the gate's ``alpha``). Not in the
+        thesis; False gives its chord test alone. No effect with other gates.
+        On 200 random polygons (3 cm noise, 3-60 vertices) the Mahalanobis
+        Split & Merge's TP / FP rates go from 0.900 / 0.120 to 0.937 / 0.094;
+        on the SICK worlds and on real logs (aces, csail) its output barely
+        changes (used points within 1 point, segments per scan within 3 %).
 
     Notes
     -----
@@ -632,6 +745,7 @@ class SplitMerge:
     merge_angle_deg: float = 1.0
     max_iterations: int = 20
     min_points: int = 3
+    two_line_test: bool = True
 
     name: ClassVar[str] = "split_merge"
     filters_outliers: ClassVar[bool] = True
@@ -647,6 +761,8 @@ class SplitMerge:
             raise ConfigError(f"SplitMerge.max_iterations must be an integer >= 0, got {self.max_iterations!r}")
         if int(self.min_points) != self.min_points or self.min_points < 2:
             raise ConfigError(f"SplitMerge.min_points must be an integer >= 2, got {self.min_points!r}")
+        if not isinstance(self.two_line_test, (bool, np.bool_)):
+            raise ConfigError(f"SplitMerge.two_line_test must be a bool, got {self.two_line_test!r}")
 
     def default_gate(self) -> Gate:
         """``EuclideanGate(split_threshold)``, used when ``groups`` gets no gate."""
@@ -658,7 +774,8 @@ class SplitMerge:
             raise InvalidInputError(f"SplitMerge needs ScanPoints, got {type(points).__name__}")
         gate = self.default_gate() if gate is None else gate
         P = _Cache(points, gate.needs_variance)
-        V = _split_polyline(P, gate, len(points))
+        two_line = bool(self.two_line_test) and isinstance(gate, MahalanobisGate)
+        V = _split_polyline(P, gate, len(points), two_line)
         info: dict[str, Any] = {"iterations": 0, "n_merges": 0, "stop": "converged"}
         if self.merge == "none" or V.size < 3:
             return V, info
@@ -675,7 +792,7 @@ class SplitMerge:
             info["n_merges"] += V.size - merged_V.size
             a = np.array([m[0] for m in merged], dtype=np.intp)
             b = np.array([m[1] for m in merged], dtype=np.intp)
-            new_V = np.union1d(merged_V, _split(P, gate, a, b)).astype(np.intp)
+            new_V = np.union1d(merged_V, _split(P, gate, a, b, two_line)).astype(np.intp)
             if np.array_equal(new_V, V):
                 break
             key = new_V.tobytes()
