@@ -10,7 +10,10 @@ their vertex, so closed corners come out as in the thesis (§8.2).
 Every split decision goes through a :class:`~probseg.gating.Gate`. The default
 is ``EuclideanGate(split_threshold)``, the thesis's ``DIST_THRESHOLD``; a
 :class:`~probseg.gating.MahalanobisGate` turns the decision into the
-chi-square test of §3.3.5 with the chord's covariance from the two-point EIF.
+chi-square test of §3.3.5 with the chord's covariance from the two-point EIF,
+and (``SplitMerge.two_line_test``, not in the thesis) adds a likelihood-ratio
+test of one line against two lines meeting at the farthest point, for the
+shallow corners that no single point's residual reveals.
 
 The split uses an explicit stack instead of the thesis's recursion, so no
 scan can reach Python's recursion limit; its vertices are those of the
@@ -119,7 +122,7 @@ def _run_residual_sum(P: _Cache, m2: float, lo: int, hi: int) -> float:
     """``T = sum_i d_i^2 / (n^T S_i n + m2)`` of points ``lo .. hi`` about their own TLS line.
 
     The statistic of :func:`probseg.postprocess.split_inconsistent` (the
-    total-least-squares line of eq. 12, each residual over its variance along
+    total-least-squares line of eq. 76, each residual over its variance along
     the normal, ``model_sigma**2`` added) for one run of the polyline: chi-square
     with ``n - 2`` degrees of freedom when the points lie on one line. 0 for
     two points or fewer (a line through them is exact). The sums are
@@ -439,7 +442,7 @@ def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any, two_l
     interval whose chord test accepts every point is still split at its
     farthest point ``v`` when two lines meeting there fit significantly better
     than one: ``T(a..b) - T(a..v) - T(v..b) > chi2_{1-alpha, 2}``, with ``T``
-    the normalised residual sum about a run's own TLS line (eq. 12; the point
+    the normalised residual sum about a run's own TLS line (eq. 76; the point
     variances along the normal plus ``model_sigma**2``, as in
     :func:`probseg.postprocess.split_inconsistent`). That is the
     likelihood-ratio test of the polyline model of §5.2 (one line against two
@@ -721,7 +724,7 @@ class SplitMerge:
         On 200 random polygons (3 cm noise, 3-60 vertices) the Mahalanobis
         Split & Merge's TP / FP rates go from 0.900 / 0.120 to 0.937 / 0.094;
         on the SICK worlds and on real logs (aces, csail) its output barely
-        changes (used points within 1 point, segments per scan within 3 %).
+        changes (used points within 1 point, segments per scan within 6 %).
 
     Notes
     -----
