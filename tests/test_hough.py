@@ -73,22 +73,37 @@ def test_accumulator_drops_votes_beyond_r_max_and_checks_input():
 # ---------------------------------------------------------------- revoting
 
 
+def visible_pieces(pts: ScanPoints, wid: np.ndarray, wall: int, max_gap: int = 3) -> list[np.ndarray]:
+    """The wall's beams, cut where another object hides it (beam steps above ``max_gap``)."""
+    beams = wall_points(pts, wid, wall)
+    return np.split(beams, np.flatnonzero(np.diff(beams) > max_gap) + 1)
+
+
+@pytest.mark.parametrize("connected", [True, False])
 @pytest.mark.parametrize("gate", GATES)
 @pytest.mark.parametrize("theta_deg", [6.0, 2.0])
-def test_revote_recovers_room_walls(gate, theta_deg):
+def test_revote_recovers_room_walls(gate, theta_deg, connected):
+    """The thesis's rule takes a wall across the box's shadow in one group; the run rule one group per piece."""
     pts, wid = scan_points(ROOM, np.random.default_rng(1))
-    g = HoughRevote(theta_step=np.deg2rad(theta_deg)).groups(pts, gate)
+    g = HoughRevote(theta_step=np.deg2rad(theta_deg), connected=connected).groups(pts, gate)
     assert_sorted_groups(g)
     assert_runs_pure(g, pts, wid)
     for wall, truth in ROOM_LINES.items():
-        grp = covering_group(g, wall_points(pts, wid, wall))
-        assert grp is not None, wall
-        assert abs(grp.line.rho - truth.rho) < 0.02
-        assert abs(angle_difference(grp.line.theta, truth.theta)) < np.deg2rad(1.0)
-        if gate is not None:  # the refitted line's covariance covers the truth
+        pieces = visible_pieces(pts, wid, wall) if connected else [wall_points(pts, wid, wall)]
+        for piece in pieces:
+            grp = covering_group(g, piece)
+            assert grp is not None, wall
+            # 2 cm and 1° for a wall; a short piece (12 points behind the box) within 3σ of its own fit.
             s = grp.line.std
-            assert abs(grp.line.rho - truth.rho) <= 3 * s[0]
-            assert abs(angle_difference(grp.line.theta, truth.theta)) <= 3 * s[1]
+            assert abs(grp.line.rho - truth.rho) < max(0.02, 3 * s[0])
+            assert abs(angle_difference(grp.line.theta, truth.theta)) < max(np.deg2rad(1.0), 3 * s[1])
+            if gate is not None:  # the refitted line's covariance covers the truth
+                assert abs(grp.line.rho - truth.rho) <= 3 * s[0]
+                assert abs(angle_difference(grp.line.theta, truth.theta)) <= 3 * s[1]
+            if connected:  # a group is one stretch of the scan, with at most single points left out
+                assert np.diff(pts.positions_of(grp.indices)).max() <= (2 if gate is not None else 1)
+    # The far wall is seen on both sides of the box.
+    assert len(visible_pieces(pts, wid, 1)) == 2
     # Revoting removes points: no point in two groups.
     allidx = np.concatenate([gr.indices for gr in g.groups])
     assert allidx.size == np.unique(allidx).size
@@ -132,19 +147,47 @@ def test_revote_door_gap_and_corner(gate):
     assert np.diff(far.indices).max() > 3
 
 
+def test_revote_run_rule_leaves_the_points_the_line_only_crosses():
+    """A wall seen on both sides of a box: the thesis's rule extracts both sides with one maximum."""
+    left = np.column_stack((np.linspace(2.0, 0.5, 12), np.full(12, 2.0)))
+    box = np.column_stack((np.linspace(0.25, -0.25, 6), np.full(6, 1.0)))
+    right = np.column_stack((np.linspace(-0.6, -1.2, 4), np.full(4, 2.0)))
+    xy = np.vstack((left, box, right))
+    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+    pts = ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+    for gate in GATES:
+        thesis = HoughRevote(connected=False).groups(pts, gate)
+        runs = HoughRevote().groups(pts, gate)
+        first = [g for g in thesis.groups if 0 in g.indices][0]
+        assert set(range(18, 22)) <= set(first.indices.tolist())  # the wall's four points beyond the box
+        wall = [g for g in runs.groups if 0 in g.indices][0]
+        np.testing.assert_array_equal(wall.indices, np.arange(12))
+        # The four points beyond the box are too few for a group of their own: unassigned, not lost in one.
+        assert set(range(18, 22)) <= set(runs.diagnostics["unassigned"].tolist())
+
+
 def test_revote_stricter_and_range_relative_gates_and_config():
     pts, wid = scan_points(ROOM, np.random.default_rng(4))
     for gate in (EuclideanGate(0.01), EuclideanGate(threshold=0.01, per_metre=0.01)):
-        for seg in (HoughRevote(), HoughNeighbour()):
+        for seg in (HoughRevote(), HoughRevote(connected=False), HoughNeighbour()):
             g = seg.groups(pts, gate)
             assert_runs_pure(g, pts, wid)
-            assert covering_group(g, wall_points(pts, wid, 1), 0.8) is not None
+            wall = wall_points(pts, wid, 1)
+            if getattr(seg, "connected", False):
+                # A 1 cm band is 2σ of the SICK's noise: a point outside it ends a run, so the
+                # wall may come in several groups, which together hold it (postprocessing joins them).
+                on_wall = [gr.indices for gr in g.groups if np.isin(gr.indices, wall).mean() >= 0.9]
+                assert np.isin(wall, np.concatenate(on_wall)).mean() >= 0.8
+            else:
+                assert covering_group(g, wall, 0.8) is not None
     with pytest.raises(ConfigError):
         HoughRevote(rho_step=-1.0)
     with pytest.raises(ConfigError):
         HoughRevote(min_points=1)
     with pytest.raises(ConfigError):
         HoughRevote(refits=-1)
+    with pytest.raises(ConfigError, match="connected"):
+        HoughRevote(connected="no")
     seg = get_segmenter("hough_revote", theta_step=0.1)
     assert isinstance(seg, HoughRevote) and seg.name == "hough_revote" and not seg.filters_outliers
     from probseg.segmenters import Segmenter
@@ -292,7 +335,8 @@ def _assert_same_groups(a, b):
 
 @pytest.mark.parametrize("gate", [None, EuclideanGate(0.03, per_metre=0.01), MahalanobisGate(),
                                   MahalanobisGate(alpha=0.01, model_sigma=0.01)])
-@pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)}])
+@pytest.mark.parametrize("params", [{}, {"refits": 0}, {"refits": 1, "theta_step": np.deg2rad(2.0)},
+                                    {"connected": False}, {"connected": False, "refits": 0}])
 def test_compiled_revote_equals_the_numpy_loop(gate, params):
     """The numba revote loop gives the numpy loop's groups, lines (to 1e-12) and diagnostics."""
     from probseg import _compiled

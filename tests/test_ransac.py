@@ -88,8 +88,9 @@ def reference_ransac(points, gate, max_failures, min_points, rng, window=None, c
 
     Lines and residual variances come from fitting.line_through_points and
     gaussian.point_line_residual_variance, independently of ransac.py. With
-    ``connected`` the consensus set is the first longest run of inliers that
-    are neighbours among the remaining points.
+    ``connected`` the consensus set is the first longest run of inliers, in
+    which consecutive inliers are at most one beam apart (two for a
+    variance gate).
     """
     alive = np.arange(len(points))
     groups, failures = [], 0
@@ -108,13 +109,18 @@ def reference_ransac(points, gate, max_failures, min_points, rng, window=None, c
         d, var = point_line_residual_variance(points.xy[alive], points.cov[alive], line.rho, line.theta, line.cov)
         ok = gate.accept(d, var if gate.needs_variance else None, ranges=points.ranges[alive])
         if connected:
-            best = run = first = 0
-            for k in range(m):
-                run = (run + 1 if run and alive[k] - alive[k - 1] == 1 else 1) if ok[k] else 0
-                if run > best:
-                    best, first = run, k - run + 1
+            # Inliers at most one beam apart continue a run; two for a chi-square gate.
+            step = 2 if gate.needs_variance else 1
+            runs, run = [], []
+            for k in np.flatnonzero(ok).tolist():
+                if run and alive[k] - alive[run[-1]] > step:
+                    runs.append(run)
+                    run = []
+                run.append(k)
+            runs.append(run)
+            keep = max(runs, key=len)  # the first of the longest
             ok = np.zeros(m, dtype=bool)
-            ok[first:first + best] = True
+            ok[keep] = True
         if ok.sum() > min_points:
             groups.append(points.indices[alive[ok]])
             alive = alive[~ok]

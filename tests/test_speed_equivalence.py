@@ -32,7 +32,8 @@ change results on purpose; they are switched off here
 assign_corners=False, drop_duplicates=False)``), and so are RANSAC's
 default pair window (``pair_window=None``, the thesis's draw, which was the
 default then) and its run rule (``connected=False``, the thesis's consensus
-set, the default until session 5), EM's convergence threshold
+set, the default until session 5), Hough by Revoting's run rule
+(``connected=False``, likewise), EM's convergence threshold
 (``conv_diff=0.01``, §8.1, the default then) and unscaled phantom-mean test
 (``ep_mean_points=None``), and Split & Merge's two-line split test with a
 Mahalanobis gate (``two_line_test=False``, the chord test alone, as then),
@@ -55,12 +56,13 @@ from probseg.postprocess import SegmentCriteria
 
 #: The pipeline as it was when the references were made: without the
 #: consistency stages, RANSAC drawing its pairs from all points and taking
-#: every inlier, EM converging at 0.01 m with the thesis's phantom-mean test,
+#: every inlier (and Hough by Revoting every accepted point), EM converging at 0.01 m with the thesis's phantom-mean test,
 #: and Split & Merge splitting on the chord test alone.
 REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
                                      drop_duplicates=False)
 REFERENCE_PARAMS = {"split_merge": {"two_line_test": False},
                     "ransac": {"pair_window": None, "connected": False}, "split_ransac": {"pair_window": None},
+                    "hough_revote": {"connected": False},
                     "em": {"conv_diff": 0.01, "ep_mean_points": None}}
 
 DATA = Path(__file__).resolve().parent / "data"

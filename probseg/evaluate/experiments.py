@@ -399,8 +399,14 @@ def comparison(
 # -- 4. robustness (§8.1, Fig. 69) -------------------------------------------------------
 
 ROBUSTNESS_METHODS = ("ransac", "hough_revote", "em")
-#: Segmenters whose pairs (and RANSAC's runs of inliers) follow the beam order by default.
-_WINDOWED = ("ransac", "split_ransac")
+#: What a cloud without beam order needs: RANSAC's pairs from the whole set,
+#: and every inlier counted instead of the run of beam-order neighbours
+#: (RANSAC's and Hough by Revoting's ``connected``), as in the thesis.
+_UNORDERED_PARAMS = {
+    "ransac": {"pair_window": None, "connected": False},
+    "split_ransac": {"pair_window": None, "connected": False},
+    "hough_revote": {"connected": False},
+}
 
 
 @dataclass(frozen=True)
@@ -463,8 +469,8 @@ def robustness(
 
     ``n_points`` points in a 1 m² square, of which ``inlier_rate`` lie on a
     1 m segment; only the unordered-capable methods run (RANSAC, Hough, EM),
-    RANSAC with ``pair_window=None`` and ``connected=False`` since a cloud
-    has no beam order.
+    RANSAC with ``pair_window=None`` and RANSAC and Hough with
+    ``connected=False``, since a cloud has no beam order.
     A seed *detects* the line when a group's TLS line lies within 0.05 m and
     2° of the truth and holds at least half the line's points. Fragmentation
     counts the groups that match the line.
@@ -490,11 +496,7 @@ def robustness(
     for method, rate in _progress(jobs, progress, total=len(jobs), desc="robustness"):
         if not 0 < rate <= 1:
             raise ConfigError(f"inlier rates must be in (0, 1], got {rate!r}")
-        # A cloud has no scan order for RANSAC's pair window or its runs of
-        # inliers to follow: pairs come from the whole set and every inlier
-        # counts, as in the thesis.
-        segmenter = get_segmenter(method, **({"pair_window": None, "connected": False}
-                                             if method in _WINDOWED else {}))
+        segmenter = get_segmenter(method, **_UNORDERED_PARAMS.get(method, {}))
         detected, fragments, dtheta, drho, recall, n_groups = [], [], [], [], [], []
         for k in range(seeds):
             rng = np.random.default_rng([seed, k])

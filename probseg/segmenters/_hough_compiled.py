@@ -211,9 +211,12 @@ def store_group(members, n_members, bounds, params, refitted_of, g, found, n_fou
 
 @njit
 def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cell_l00, cell_l11,
-           min_points, refits, max_gap, kind, threshold, per_metre, m2, limit, eps):
-    # HoughRevote.groups' loop. acc is modified in place.
+           min_points, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, step):
+    # HoughRevote.groups' loop. acc is modified in place. step > 0
+    # (connected): a group is the first longest run of the accepted points
+    # in which consecutive members lie at most `step` positions apart.
     n = x.size
+    order = np.arange(n)
     cxx, cxy, cyy = c4[:, 0].copy(), c4[:, 1].copy(), c4[:, 3].copy()
     active = np.ones(n, dtype=np.bool_)
     n_active = n
@@ -259,6 +262,11 @@ def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cel
             cell_l00, cell_l11, refits, max_gap, kind, threshold, per_metre, m2, limit, eps, new, fit)
         if n_found < 0:
             return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
+        if step > 0:
+            start, length = longest_run(found, n_found, order, step)
+            for q in range(length):
+                found[q] = found[start + q]
+            n_found = length
         if n_found < min_points:
             suppressed[best] = True
             n_suppressed += 1

@@ -31,12 +31,13 @@ njit = numba.njit(cache=True, nogil=True)
 
 @njit
 def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, window, batch_size,
-           kind, threshold, per_metre, m2, limit, coincident, eif_coincident, connected):
-    # _ransac with refit=False. window < 0 means None. With `connected`,
-    # a trial's inliers are its longest run (ransac._longest_inlier_runs):
-    # the first of the longest, ended by a rejected point or by a gap in
-    # idx (an extracted point). Returns (status, stop, member positions,
-    # group bounds, line params (G, 5), buf, pos, trials, degenerate).
+           kind, threshold, per_metre, m2, limit, coincident, eif_coincident, step):
+    # _ransac with refit=False. window < 0 means None. step > 0 (connected):
+    # a trial's inliers are its longest run, the first of the longest, in
+    # which consecutive inliers lie at most `step` subset positions apart
+    # (ransac._longest_inlier_runs, ransac.run_step). Returns (status, stop,
+    # member positions, group bounds, line params (G, 5), buf, pos, trials,
+    # degenerate).
     n_sub = subset.size
     X = np.empty(n_sub)
     Y = np.empty(n_sub)
@@ -159,20 +160,23 @@ def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, wind
                 if ok:
                     n_in += 1
             run_lo, run_hi = 0, m
-            if connected:
+            if step > 0:
                 n_in = 0
                 run = 0
+                start = 0
+                last = 0
                 for q in range(m):
                     if not accept[q]:
-                        run = 0
                         continue
-                    if run > 0 and idx[q] - idx[q - 1] == 1:
+                    if run > 0 and idx[q] - last <= step:
                         run += 1
                     else:
                         run = 1
+                        start = q
+                    last = idx[q]
                     if run > n_in:
                         n_in = run
-                        run_lo, run_hi = q - run + 1, q + 1
+                        run_lo, run_hi = start, q + 1
             if n_in > min_points:
                 hit = t
                 hit_c, hit_s, hit_rho = c, s, rho

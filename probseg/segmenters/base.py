@@ -19,7 +19,7 @@ from ..gating import Gate
 from ..gaussian import ScanPoints
 from ..geometry import Line
 
-__all__ = ["PointGroup", "Grouping", "Segmenter", "as_generator"]
+__all__ = ["PointGroup", "Grouping", "Segmenter", "as_generator", "run_step"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,3 +109,27 @@ def as_generator(rng: Any) -> np.random.Generator:
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng >= 0:
         return np.random.default_rng(int(rng))
     raise ConfigError(f"rng must be None, a non-negative integer seed or a numpy Generator, got {rng!r}")
+
+
+def run_step(gate: Gate) -> int:
+    """How far apart, in beam order, two inliers may be and still continue one run.
+
+    The run rule of RANSAC's and Hough by Revoting's ``connected`` option:
+    a group is the longest run of the points its line's gate accepts, and
+    the points the line merely crosses elsewhere stay for later lines.
+
+    1 for a band (a Euclidean gate): any point between two inliers, one the
+    band rejects or one an earlier group took, ends the run. 2 for a gate
+    that uses variances (a chi-square test): it rejects a share ``alpha`` of
+    a line's own points by design, so one such point between two inliers
+    does not end the run, and two do. A point between stays out of the group.
+
+    Parameters
+    ----------
+    gate : Gate
+
+    Returns
+    -------
+    int
+    """
+    return 2 if gate.needs_variance else 1

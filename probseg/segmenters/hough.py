@@ -46,7 +46,7 @@ from ..gating import EuclideanGate, Gate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
 from .. import _compiled
-from .base import Grouping, PointGroup
+from .base import Grouping, PointGroup, run_step
 
 __all__ = [
     "hough_accumulator",
@@ -556,6 +556,18 @@ class HoughRevote(_HoughCommon):
         Max. Number of Invalids (§8.1: 2). Only used to choose the points of
         a refit: its longest run of points at most ``max_invalids + 1``
         beams apart.
+    connected : bool
+        Not in the thesis, on by default: the group of a maximum is the
+        longest run of the points the gate accepts for its line
+        (:func:`~probseg.segmenters.base.run_step`: consecutive members at
+        most one point apart, two for a chi-square gate); the points where
+        the line merely crosses other walls keep voting. ``False`` removes
+        every accepted point with the group, as the thesis does (its
+        ``getClosePoints``), and the shared postprocessing drops them as
+        small pieces. Measured (issue #4 acceptance, TP / FP): random
+        polygons 0.822 / 0.187 -> 0.937 / 0.110, office FP 0.032 -> 0.010;
+        on the first 60 scans of aces, csail, intel and freiburg-079 the ray
+        RMSE of Schaefer et al. 0.04-0.82 -> 0.01-0.17 m (Euclidean).
 
     Notes
     -----
@@ -572,12 +584,15 @@ class HoughRevote(_HoughCommon):
     min_points: int = 5
     refits: int = 3
     max_invalids: int = 2
+    connected: bool = True
 
     name: ClassVar[str] = "hough_revote"
     filters_outliers: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         self._check_common()
+        if not isinstance(self.connected, (bool, np.bool_)):
+            raise ConfigError(f"HoughRevote.connected must be True or False, got {self.connected!r}")
 
     def groups(self, points: ScanPoints, gate: Gate | None = None, rng: Any = None) -> Grouping:
         """Group the points by repeated global maxima (see the class docstring).
@@ -619,6 +634,8 @@ class HoughRevote(_HoughCommon):
         n_suppressed = 0
         degenerate: list[np.ndarray] = []
         in_acc = n_votes  # acc.sum(), kept up to date without summing the accumulator
+        step = run_step(gate) if self.connected else 0
+        order = np.arange(n)
         while active.sum() >= self.min_points:
             # Cells are suppressed rarely; until one is, the accumulator itself is the masked one.
             masked = np.where(suppressed, -1, acc) if n_suppressed else acc
@@ -631,6 +648,8 @@ class HoughRevote(_HoughCommon):
             voters = np.flatnonzero(active & (col == best))
             found, line = _extract(points, np.flatnonzero(active), voters, grid, cell, gate,
                                    self.refits, self.max_invalids + 1, trusted)
+            if step:
+                found = _longest_run(found, order, step)
             if found.size < self.min_points:
                 suppressed[best] = True
                 n_suppressed += 1
@@ -674,7 +693,8 @@ class HoughRevote(_HoughCommon):
         cell_cov = grid.cell_covariance()
         out = k["revote"](*_kernel_points(points), np.ascontiguousarray(flat), acc.copy(), grid.shape[1],
                           grid.rho_centres, grid.thetas, float(cell_cov[0, 0]), float(cell_cov[1, 1]),
-                          int(self.min_points), int(self.refits), int(self.max_invalids + 1), *kernel_gate, _TLS_EPS)
+                          int(self.min_points), int(self.refits), int(self.max_invalids + 1), *kernel_gate, _TLS_EPS,
+                          run_step(gate) if self.connected else 0)
         status, members, bounds, params, refitted, cells, votes, n_groups, n_votes, n_suppressed, n_degenerate = out
         if status != _compiled.OK:
             return None

@@ -38,7 +38,7 @@ from ..gating import EuclideanGate, Gate, MahalanobisGate
 from ..gaussian import ScanPoints
 from ..geometry import Line
 from .. import _compiled
-from .base import Grouping, PointGroup, as_generator
+from .base import Grouping, PointGroup, as_generator, run_step
 from .split_merge import split_polyline
 
 __all__ = ["Ransac", "SplitRansac", "ransac_trials", "ransac_max_failures"]
@@ -136,23 +136,18 @@ def _pairs(u: np.ndarray, m: int, window: int | None) -> tuple[np.ndarray, np.nd
     return i, j
 
 
-def _links(idx: np.ndarray) -> np.ndarray:
-    """``linked[q]``: remaining points ``q - 1`` and ``q`` are neighbours in the subset (no point between was extracted)."""
-    linked = np.zeros(idx.size, dtype=bool)
-    linked[1:] = (idx[1:] - idx[:-1]) == 1
-    return linked
-
-
-def _longest_inlier_runs(accept: np.ndarray, linked: np.ndarray) -> np.ndarray:
-    """Each row's longest run of inliers that follow one another (the first of equally long ones).
+def _longest_inlier_runs(accept: np.ndarray, idx: np.ndarray, step: int) -> np.ndarray:
+    """Each row's longest run of inliers (the first of equally long ones).
 
     Parameters
     ----------
     accept : ndarray of bool, shape (B, m)
-        Inlier verdicts of B trial lines for the m remaining points in beam order.
-    linked : ndarray of bool, shape (m,)
-        :func:`_links`: a run continues from point ``q - 1`` to ``q`` only
-        where no extracted point lies between them.
+        Inlier verdicts of B trial lines for the m remaining points.
+    idx : ndarray of int, shape (m,)
+        The remaining points' positions in the subset, increasing (beam order).
+    step : int
+        :func:`run_step`: two inliers that follow one another continue a run
+        when their positions differ by at most ``step``.
 
     Returns
     -------
@@ -162,8 +157,12 @@ def _longest_inlier_runs(accept: np.ndarray, linked: np.ndarray) -> np.ndarray:
     B, m = accept.shape
     if m == 0:
         return accept
-    continues = np.zeros_like(accept)
-    continues[:, 1:] = accept[:, 1:] & accept[:, :-1] & linked[None, 1:]
+    # The position of the previous inlier of each row (far below 0 before the first).
+    last = np.maximum.accumulate(np.where(accept, idx[None, :], -(step + 1)), axis=1)
+    previous = np.empty_like(last)
+    previous[:, 0] = -(step + 1)
+    previous[:, 1:] = last[:, :-1]
+    continues = accept & (idx[None, :] - previous <= step)
     run = np.cumsum(accept & ~continues, axis=1)  # the run number of each inlier, counted along the row
     run[~accept] = 0
     sizes = np.bincount((run + (m + 1) * np.arange(B)[:, None]).ravel(), minlength=B * (m + 1)).reshape(B, m + 1)
@@ -211,7 +210,8 @@ def _ransac(
     ``trusted``: the gate needs variances and all points and covariances
     passed :func:`probseg.fitting._trusted_points` (checked once per scan by
     the caller, not per subset or batch of pairs). ``connected``: a trial's
-    consensus set is its longest run of inliers (:func:`_longest_inlier_runs`).
+    consensus set is its longest run of inliers (:func:`_longest_inlier_runs`
+    with :func:`run_step`).
 
     Returns the extracted groups (positions into ``points``, line
     hypothesis) in extraction order and why the loop stopped.
@@ -237,7 +237,7 @@ def _ransac(
             idx = np.flatnonzero(alive)
             m = idx.size
             X, Y, R = xs[idx], ys[idx], rs[idx]
-            linked = _links(idx) if connected else None
+            runs_of = idx if connected else None
             changed = False
         if m <= min_points:
             # No consensus set can exceed min_points any more; the thesis stops
@@ -277,8 +277,8 @@ def _ransac(
         else:
             accept = _accept_matrix(gate, d, X, Y, None if S3 is None else S3[idx], R, c, s, C)
         accept[degenerate] = False
-        if linked is not None:
-            accept = _longest_inlier_runs(accept, linked)
+        if runs_of is not None:
+            accept = _longest_inlier_runs(accept, runs_of, run_step(gate))
         success = accept.sum(axis=1) > min_points
         if not success.any():
             stream.consume(B)
@@ -298,7 +298,7 @@ def _ransac(
         line = Line(float(rho[t]), line_theta, C[t].copy() if C is not None else np.zeros((2, 2)))
         if refit:
             members, line = _refit(points, subset, idx, members, line, gate, min_points, counters, X, Y, R, S3,
-                                   linked)
+                                   connected)
         alive[idx[members]] = False
         changed = True
         out.append((subset[idx[members]], line))
@@ -334,7 +334,7 @@ def _ransac_compiled_run(
                       np.ascontiguousarray(stream.buf, dtype=np.float64), int(stream.pos), int(max_failures),
                       int(min_points), -1 if window is None else int(window), int(batch_size), kind,
                       float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps),
-                      bool(connected))
+                      run_step(gate) if connected else 0)
     status, stop, members, bounds, params, n_groups, buf, pos, trials, degenerate = out
     if status != _compiled.OK:
         rng.bit_generator.state = state
@@ -353,21 +353,21 @@ def _ransac_compiled_run(
 def _refit(
     points: ScanPoints, subset: np.ndarray, idx: np.ndarray, members: np.ndarray, line: Line, gate: Gate,
     min_points: int, counters: _Counters, X: np.ndarray, Y: np.ndarray, R: np.ndarray, S3: np.ndarray | None,
-    linked: np.ndarray | None = None,
+    connected: bool = False,
 ) -> tuple[np.ndarray, Line]:
     """Refit the consensus set by TLS and collect the remaining points again.
 
     Not in the thesis (its RANSAC keeps the pair's line); common practice,
     as an option. The new set replaces the old one only when it still has
-    more than ``min_points`` points. With ``linked`` (``connected=True``) the
-    new set is again the longest run of inliers.
+    more than ``min_points`` points. With ``connected`` the new set is again
+    the longest run of inliers.
     """
     pos = subset[idx[members]]
     fitted = fit_line_tls(points.xy[pos], points.cov[pos])
     c, s = np.array([math.cos(fitted.theta)]), np.array([math.sin(fitted.theta)])
     d = (c[:, None] * X[None, :] + s[:, None] * Y[None, :] - fitted.rho)
     accept = _accept_matrix(gate, d, X, Y, S3[idx] if S3 is not None else None, R, c, s, fitted.cov[None])
-    accept = (_longest_inlier_runs(accept, linked) if linked is not None else accept)[0]
+    accept = (_longest_inlier_runs(accept, idx, run_step(gate)) if connected else accept)[0]
     if int(accept.sum()) > min_points:
         counters.refits_kept += 1
         return accept, fitted
