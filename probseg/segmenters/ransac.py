@@ -465,18 +465,22 @@ class Ransac(_RansacCommon):
         least squares and collect the remaining points again against the fit.
     connected : bool
         Not in the thesis, on by default: a trial's consensus set is its
-        longest run of inliers that follow one another among the remaining
-        points in beam order; a rejected point, or one an earlier group
-        took, ends a run. The inliers elsewhere, where the band merely
-        crosses the scan, stay for later lines; with the thesis's rule
-        (``False``) they go with the line and the shared postprocessing
-        drops them as small pieces (RANSAC's groups held 54 pieces a csail
-        scan, 2394 of 3221 below 5 points). Measured (issue #4 acceptance,
-        TP / FP): random polygons 0.770 / 0.169 -> 0.922 / 0.115, laboratory
-        TP 0.957 -> 1.0, office FP 0.021 -> 0.005; on the first 60 scans of
-        aces, csail, intel and freiburg-079 more points used (0.41 -> 0.47 on
-        aces) and the ray RMSE of Schaefer et al. 0.07 -> 0.02 m (aces) and
-        0.82 -> 0.15 m (csail).
+        longest run of inliers in beam order among the remaining points
+        (:func:`~probseg.segmenters.base.run_step`: consecutive inliers at
+        most one point apart, two for a chi-square gate; a point between
+        them, rejected or taken by an earlier group, stays out). The inliers
+        elsewhere, where the band merely crosses the scan, stay for later
+        lines; with the thesis's rule (``False``) they go with the line and
+        the shared postprocessing drops them as small pieces (RANSAC's
+        groups made 54 pieces a csail scan, 2394 of 3221 below 5 points).
+        Measured (issue #4 acceptance, TP / FP, Euclidean): random polygons
+        0.770 / 0.169 -> 0.922 / 0.115, laboratory TP 0.957 -> 1.0, office
+        FP 0.021 -> 0.000; on the first 60 scans of aces, csail, intel and
+        freiburg-079 more points used (0.41 -> 0.47 on aces) and the ray
+        RMSE of Schaefer et al. 0.07 -> 0.02 m (aces) and 0.82 -> 0.15 m
+        (csail). With the Mahalanobis gate: corridor FP 0.035 -> 0.018,
+        office 0.031 -> 0.015; aces used 0.62 -> 0.67 and ray coverage
+        0.625 -> 0.652.
     batch_size : int
         First batch of trials scored at once after each success; it doubles
         on every failed batch. A speed knob only: the result does not depend
