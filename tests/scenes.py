@@ -45,6 +45,22 @@ def scan_points(walls: list, rng: np.random.Generator, n: int = 361, shift=(0.0,
     return pts, hit[pts.indices]
 
 
+def wall_box_wall(n_beyond: int) -> ScanPoints:
+    """A wall at y = 2 seen on both sides of a box at y = 1 in front of it, in beam order.
+
+    Beams 0-11 hit the wall left of the box, the next 6 the box, the last
+    ``n_beyond`` the wall again: the wall's line crosses the scan twice.
+    """
+    from probseg.scan import SICK_LMS200
+
+    left = np.column_stack((np.linspace(2.0, 0.5, 12), np.full(12, 2.0)))
+    box = np.column_stack((np.linspace(0.25, -0.25, 6), np.full(6, 1.0)))
+    right = np.column_stack((np.linspace(-0.6, -1.2, n_beyond), np.full(n_beyond, 2.0)))
+    xy = np.vstack((left, box, right))
+    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+    return ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+
+
 def wall_points(pts: ScanPoints, wid: np.ndarray, wall: int) -> np.ndarray:
     return pts.indices[wid == wall]
 

@@ -13,7 +13,8 @@ from probseg.scan import SICK_LMS200
 from probseg.segmenters import get_segmenter
 from probseg.segmenters.hough import HoughNeighbour, HoughRevote, hough_accumulator, hough_grid
 
-from scenes import DOOR, ROOM, ROOM_LINES, assert_runs_pure, covering_group, scan_points, wall_points
+from scenes import (DOOR, ROOM, ROOM_LINES, assert_runs_pure, covering_group, scan_points, wall_box_wall,
+                    wall_points)
 
 # ---------------------------------------------------------------- checks
 
@@ -149,12 +150,7 @@ def test_revote_door_gap_and_corner(gate):
 
 def test_revote_run_rule_leaves_the_points_the_line_only_crosses():
     """A wall seen on both sides of a box: the thesis's rule extracts both sides with one maximum."""
-    left = np.column_stack((np.linspace(2.0, 0.5, 12), np.full(12, 2.0)))
-    box = np.column_stack((np.linspace(0.25, -0.25, 6), np.full(6, 1.0)))
-    right = np.column_stack((np.linspace(-0.6, -1.2, 4), np.full(4, 2.0)))
-    xy = np.vstack((left, box, right))
-    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
-    pts = ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+    pts = wall_box_wall(4)
     for gate in GATES:
         thesis = HoughRevote(connected=False).groups(pts, gate)
         runs = HoughRevote().groups(pts, gate)

@@ -14,7 +14,7 @@ from probseg.segmenters import get_segmenter
 from probseg.segmenters.ransac import Ransac, SplitRansac, ransac_max_failures, ransac_trials
 from probseg.segmenters.split_merge import split_polyline
 
-from scenes import BOX_ROOM, L_CORNER, polygon_scan
+from scenes import BOX_ROOM, L_CORNER, polygon_scan, wall_box_wall
 
 ROOM = BOX_ROOM
 
@@ -334,19 +334,9 @@ def test_range_relative_gates_match_reference(gate):
             assert [g.indices.tolist() for g in got.groups] == [e.tolist() for e in expected]
 
 
-def _wall_box_wall():
-    """A wall at y = 2 seen on both sides of a box at y = 1 in front of it (beam order)."""
-    left = np.column_stack((np.linspace(2.0, 0.5, 12), np.full(12, 2.0)))
-    box = np.column_stack((np.linspace(0.25, -0.25, 6), np.full(6, 1.0)))
-    right = np.column_stack((np.linspace(-0.6, -1.2, 3), np.full(3, 2.0)))
-    xy = np.vstack((left, box, right))
-    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
-    return ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
-
-
 def test_connected_consensus_takes_the_run_and_leaves_the_inliers_beyond():
     """The thesis's rule takes the wall's points behind the box with the wall; the run rule does not."""
-    points = _wall_box_wall()
+    points = wall_box_wall(3)
     left, right = set(range(12)), set(range(18, 21))
     thesis_joins = 0
     for seed in range(20):
