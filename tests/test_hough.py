@@ -162,6 +162,25 @@ def test_revote_run_rule_leaves_the_points_the_line_only_crosses():
         assert set(range(18, 22)) <= set(runs.diagnostics["unassigned"].tolist())
 
 
+def test_revote_run_rule_cuts_two_point_sets_too():
+    """With min_points=2 a gated pair that is not a run must not become a group (review of session 5)."""
+    from probseg import _compiled
+    from probseg.segmenters.base import run_step
+
+    xy = np.array([[1.444, 0.643], [0.558, 3.346], [3.695, 2.623], [3.053, 2.403], [3.773, 3.355],
+                   [0.51, 3.501], [0.618, 3.054]])
+    r, phi = np.hypot(xy[:, 0], xy[:, 1]), np.arctan2(xy[:, 1], xy[:, 0])
+    pts = ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))  # in this order the pair [4, 6] passed unsplit
+    for gate in (None, MahalanobisGate(model_sigma=0.01)):
+        fast = HoughRevote(min_points=2).groups(pts, gate)
+        with _compiled.numpy_paths():
+            slow = HoughRevote(min_points=2).groups(pts, gate)
+        assert [g.indices.tolist() for g in fast.groups] == [g.indices.tolist() for g in slow.groups]
+        step = run_step(gate or EuclideanGate(0.05))
+        for g in fast.groups:
+            assert np.diff(pts.positions_of(g.indices)).max(initial=0) <= step, g.indices
+
+
 def test_revote_stricter_and_range_relative_gates_and_config():
     pts, wid = scan_points(ROOM, np.random.default_rng(4))
     for gate in (EuclideanGate(0.01), EuclideanGate(threshold=0.01, per_metre=0.01)):

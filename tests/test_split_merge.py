@@ -540,3 +540,16 @@ def test_compiled_split_limits_equal_the_family_threshold():
         gate = MahalanobisGate(alpha=alpha, familywise=familywise)
         for L in (1, 2, 3, 17, 359, 1079, 1100):
             assert table[L] == sm._joint_threshold(gate, L)
+
+
+def test_split_intervals_names_an_interval_outside_the_points():
+    """The kernel would read past the arrays; the check names the interval instead (review of session 5)."""
+    from probseg.errors import ShapeError
+
+    r = np.full(4, 2.0)
+    points = ScanPoints.from_polar(r, np.linspace(0.0, 0.3, 4), SICK_LMS200.polar_covariances(r))
+    for gate in (EuclideanGate(0.05), MahalanobisGate()):
+        for first, last in (([0], [5]), ([-1], [2]), ([2], [1]), ([0, 1], [3])):
+            with pytest.raises(ShapeError, match="interval|first and last"):
+                split_intervals(points, gate, first, last)
+        assert split_intervals(points, gate, [0], [3]).size <= 2

@@ -133,9 +133,9 @@ def close_points(x, y, cxx, cxy, cyy, ranges, cand, n_cand, rho, theta, l00, l01
     return k
 
 @njit
-def longest_run(found, n_found, beams, max_gap):
+def longest_run(found, n_found, beams, max_gap, min_size):
     # hough._longest_run: (start, length) of the first longest stretch.
-    if n_found < 3:
+    if n_found < min_size:
         return 0, n_found
     best_start, best_len, start = 0, 0, 0
     for k in range(1, n_found + 1):
@@ -160,7 +160,7 @@ def extract_one(x, y, c4, cxx, cxy, cyy, ranges, beams, cand, n_cand, found, n_v
         return n_found, r, t, p11, p12, p22, refitted_once
     n_found = n_voters
     for k in range(refits):
-        start, length = longest_run(found, n_found, beams, max_gap)
+        start, length = longest_run(found, n_found, beams, max_gap, 3)
         for q in range(length):
             fit[q] = found[start + q]
         ok, fr, ft, f11, f12, f22 = 0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -263,7 +263,7 @@ def revote(x, y, c4, ranges, beams, flat, acc, n_theta, rho_centres, thetas, cel
         if n_found < 0:
             return UNJUDGED, members, bounds, params, refitted_of, cells, votes, 0, 0, 0, 0
         if step > 0:
-            start, length = longest_run(found, n_found, order, step)
+            start, length = longest_run(found, n_found, order, step, 2)
             for q in range(length):
                 found[q] = found[start + q]
             n_found = length

@@ -306,9 +306,14 @@ def _refit(xy: np.ndarray, cov: np.ndarray, theta0: float,
     return line.rho, line.theta, line.cov
 
 
-def _longest_run(found: np.ndarray, beams: np.ndarray, max_gap: int) -> np.ndarray:
-    """The longest stretch of ``found`` whose beam indices step by at most ``max_gap``."""
-    if found.size < 3:
+def _longest_run(found: np.ndarray, beams: np.ndarray, max_gap: int, min_size: int = 3) -> np.ndarray:
+    """The longest stretch of ``found`` whose beam indices step by at most ``max_gap``.
+
+    Sets of fewer than ``min_size`` members come back whole: a refit needs
+    every point of a 2-point set, while the run rule (``min_size=2``) must
+    cut two points that are not neighbours.
+    """
+    if found.size < min_size:
         return found
     b = beams.take(found)
     cuts = np.flatnonzero(b[1:] - b[:-1] > max_gap)
@@ -649,7 +654,7 @@ class HoughRevote(_HoughCommon):
             found, line = _extract(points, np.flatnonzero(active), voters, grid, cell, gate,
                                    self.refits, self.max_invalids + 1, trusted)
             if step:
-                found = _longest_run(found, order, step)
+                found = _longest_run(found, order, step, min_size=2)
             if found.size < self.min_points:
                 suppressed[best] = True
                 n_suppressed += 1

@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError, InvalidInputError
+from ..errors import ConfigError, InvalidInputError, ShapeError
 from ..gating import (EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, chi2_threshold,
                       sidak_alpha)
 from ..gaussian import ScanPoints
@@ -47,6 +47,10 @@ _MERGES = ("mne", "angle", "none")
 #: Chord endpoints closer than this times their coordinates' magnitude count
 #: as coincident (the tolerance of :func:`probseg.fitting.two_point_lines`).
 _COINCIDENT = 64.0 * np.finfo(float).eps
+#: A residual this small counts as zero for a point without variance along
+#: the normal: the tolerance of the postprocessing's consistency statistic
+#: (``probseg.postprocess._ZERO_RESIDUAL``), whose statistic the two-line test uses.
+_ZERO_RESIDUAL = 1e-12
 
 
 def _two_point_line(
@@ -89,7 +93,7 @@ class _Cache:
     """Per-call 1-D copies of the point arrays: 1-D fancy indexing is several
     times faster than indexing (N, 2) arrays, and a split makes a few dozen."""
 
-    __slots__ = ("x", "y", "ranges", "cov", "cxx", "cxy", "cyy", "mne")
+    __slots__ = ("x", "y", "ranges", "cov", "cxx", "cxy", "cyy", "mne", "gains")
 
     def __init__(self, points: ScanPoints, need_cov: bool) -> None:
         self.x = np.ascontiguousarray(points.xy[:, 0])
@@ -97,6 +101,8 @@ class _Cache:
         self.ranges = np.ascontiguousarray(points.polar[:, 0])
         self.cov = points.cov
         self.mne: dict[tuple[int, int], float] = {}  # MNE per segment, reused across iterations
+        # Two-line gains per (model_sigma^2, a, v, b): the merge loop splits the same intervals again.
+        self.gains: dict[tuple[float, int, int, int], float] = {}
         if need_cov:
             self.cxx = np.ascontiguousarray(points.cov[:, 0, 0])
             self.cxy = np.ascontiguousarray(points.cov[:, 0, 1])
@@ -135,14 +141,15 @@ def _run_residual_sum(P: _Cache, m2: float, lo: int, hi: int) -> float:
     x, y = P.x[lo: hi + 1], P.y[lo: hi + 1]
     mx, my = float(np.cumsum(x)[-1]) / n, float(np.cumsum(y)[-1]) / n
     qx, qy = x - mx, y - my
-    sxx, sxy, syy = float(np.cumsum(qx * qx)[-1]), float(np.cumsum(qx * qy)[-1]), float(np.cumsum(qy * qy)[-1])
+    # One sequential accumulate per row, as cumsum would do each: the kernel's loop order, in one call.
+    sxx, sxy, syy = np.add.accumulate(np.stack((qx * qx, qx * qy, qy * qy)), axis=1)[:, -1].tolist()
     theta = 0.5 * math.atan2(-2.0 * sxy, -(sxx - syy))
     c, s = math.cos(theta), math.sin(theta)
     d = qx * c + qy * s
     var = P.cxx[lo: hi + 1] * (c * c) + P.cxy[lo: hi + 1] * (2.0 * c * s) + P.cyy[lo: hi + 1] * (s * s) + m2
     with np.errstate(divide="ignore", invalid="ignore"):
-        # A point without variance along the normal counts as on the line only when it is.
-        terms = np.where(var > 0.0, d * d / var, np.where(d == 0.0, 0.0, np.inf))
+        # A point without variance along the normal counts as on the line only when it is (to round-off).
+        terms = np.where(var > 0.0, d * d / var, np.where(np.abs(d) <= _ZERO_RESIDUAL, 0.0, np.inf))
     return float(np.cumsum(terms)[-1])
 
 
@@ -154,7 +161,12 @@ def _two_line_gain(P: _Cache, m2: float, a: int, v: int, b: int) -> float:
     ratio, the variances held fixed) of one line against two lines that share
     the vertex ``v``, the polyline model of the split (§5.2).
     """
-    return _run_residual_sum(P, m2, a, b) - _run_residual_sum(P, m2, a, v) - _run_residual_sum(P, m2, v, b)
+    key = (m2, a, v, b)
+    gain = P.gains.get(key)
+    if gain is None:
+        gain = P.gains[key] = (_run_residual_sum(P, m2, a, b) - _run_residual_sum(P, m2, a, v)
+                               - _run_residual_sum(P, m2, v, b))
+    return gain
 
 
 def _two_line_limit(gate: MahalanobisGate) -> float:
@@ -478,6 +490,13 @@ def split_intervals(points: ScanPoints, gate: Gate, first: Any, last: Any, two_l
     """
     a = np.atleast_1d(np.asarray(first, dtype=np.intp))
     b = np.atleast_1d(np.asarray(last, dtype=np.intp))
+    if a.shape != b.shape or a.ndim != 1:
+        raise ShapeError(f"first and last must be 1-D and of one length, got shapes {a.shape} and {b.shape}")
+    bad = np.flatnonzero((a < 0) | (b >= len(points)) | (b < a))
+    if bad.size:
+        k = int(bad[0])
+        raise ShapeError(f"interval {k}: need 0 <= first <= last < {len(points)} (the number of points), "
+                         f"got first={int(a[k])}, last={int(b[k])}")
     return _split(_Cache(points, gate.needs_variance), gate, a, b, two_line)
 
 
