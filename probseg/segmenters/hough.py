@@ -569,7 +569,10 @@ class HoughRevote(_HoughCommon):
         the line merely crosses other walls keep voting. ``False`` removes
         every accepted point with the group, as the thesis does (its
         ``getClosePoints``), and the shared postprocessing drops them as
-        small pieces. Measured (issue #4 acceptance, TP / FP): random
+        small pieces. The group's line stays the refit's, whose points are
+        the run within ``max_invalids + 1`` beams, so the group can be a
+        subset of the points that fitted it; the shared postprocessing fits
+        every group again (§6.2). Measured (issue #4 acceptance, TP / FP): random
         polygons 0.822 / 0.187 -> 0.937 / 0.110, office FP 0.032 -> 0.010;
         on the first 60 scans of aces, csail, intel and freiburg-079 the ray
         RMSE of Schaefer et al. 0.04-0.82 -> 0.01-0.17 m (Euclidean).
