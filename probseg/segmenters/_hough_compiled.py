@@ -395,15 +395,20 @@ def cluster_labels(acc, n_rho, n_theta, threshold, eight, wrap):
     # component. So a component's number follows the smallest row-major
     # position in that extended array of its cells and their ghosts.
     n_cells = n_rho * n_theta
-    labels = np.zeros(n_cells, dtype=np.intp)
-    on = np.empty(n_cells, dtype=np.intp)  # the cells above threshold, row-major
+    # int32, as scipy's labels: half the fresh memory a scan touches.
+    labels = np.zeros(n_cells, dtype=np.int32)
     n_on = 0
     for c in range(n_cells):
         if acc[c] >= threshold:
-            on[n_on] = c
             n_on += 1
     if n_on == 0:
         return labels, 0
+    on = np.empty(n_on, dtype=np.intp)  # the cells above threshold, row-major
+    q = 0
+    for c in range(n_cells):
+        if acc[c] >= threshold:
+            on[q] = c
+            q += 1
     parent = np.empty(n_on + 1, dtype=np.intp)
     n_prov = 0
     for q in range(n_on):

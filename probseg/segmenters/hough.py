@@ -488,6 +488,18 @@ def _one_spot(xy: np.ndarray) -> bool:
     return bool(np.all(xy == xy[:1]))
 
 
+def _one_spot_each(points: ScanPoints, sets: list[np.ndarray]) -> list[bool]:
+    """:func:`_one_spot` of many non-empty point sets (positions into ``points``), in one pass."""
+    if not sets:
+        return []
+    sizes = np.array([s.size for s in sets])
+    flat = np.concatenate(sets)
+    xy = points.xy.take(flat, axis=0)
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    same = np.all(xy == np.repeat(xy[starts], sizes, axis=0), axis=1)
+    return np.logical_and.reduceat(same, starts).tolist()
+
+
 def _finish(points: ScanPoints, members: list[np.ndarray], lines: list[Line],
             diagnostics: dict[str, Any]) -> Grouping:
     groups = [PointGroup(indices=np.sort(points.indices[m]), line=line) for m, line in zip(members, lines)]
@@ -928,15 +940,13 @@ class HoughNeighbour(_HoughCommon):
             votes = [int(x) for x in v[first]]
         members: list[np.ndarray] = []
         lines: list[Line] = []
-        discarded = 0
         degenerate = 0
-        n_found: list[int] = []
-        for found, line in self._extract_cells(points, gate, trusted, grid, flat, cells):
-            n_found.append(int(found.size))
-            if found.size < self.min_points:
-                discarded += 1
-                continue
-            if _one_spot(points.xy.take(found, axis=0)):
+        extracted = self._extract_cells(points, gate, trusted, grid, flat, cells)
+        n_found = [int(found.size) for found, _ in extracted]
+        large = [(found, line) for found, line in extracted if found.size >= self.min_points]
+        discarded = len(extracted) - len(large)
+        for (found, line), one_spot in zip(large, _one_spot_each(points, [found for found, _ in large])):
+            if one_spot:
                 degenerate += 1
                 continue
             members.append(found)
