@@ -16,8 +16,17 @@ TLS line over their variances), the batched TLS fits with covariances of
 :func:`probseg.postprocess._fit_many`, the gap test between adjacent
 members of :func:`probseg.postprocess._gap_breaks`, and the refit of a union
 with its merge test (:func:`probseg.postprocess._merge_ok`) in
-:func:`probseg.postprocess.resolve_overlaps`. ``tests/test_compiled.py``
-compares them with the numpy code, kernel by kernel and in whole pipelines.
+:func:`probseg.postprocess.resolve_overlaps`.
+
+Three stages run whole in one call each, since between their numpy rounds
+the Python bookkeeping cost more than the arithmetic: the end trim with its
+consistency check (``trim_lines``, :func:`probseg.postprocess._trim_lines`),
+the rounds of cuts of :func:`probseg.postprocess.split_inconsistent`
+(``split_rounds``) and the rounds of merges of
+:func:`probseg.postprocess.merge_consistent` (``merge_rounds``). Together
+they took about a third of the postprocessing of a csail scan.
+``tests/test_compiled.py`` compares every kernel with the numpy code, kernel
+by kernel and in whole pipelines.
 
 Loading and switching off: :mod:`probseg._compiled`.
 """
@@ -132,6 +141,46 @@ def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
     return lo, hi, trimmed[:n_trimmed]
 
 @njit
+def trim_lines(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual, check, table, m2_fit, eps):
+    # trim_ends' rounds (trim), then, with check, postprocess._trim_lines'
+    # consistency test of every group that lost members (split_inconsistent's
+    # test, model term m2_fit): a group still bent keeps its ends. Returns the
+    # kept range (lo, hi) of each group as positions into flat, and the
+    # positions trimmed from the groups that keep their trim.
+    lo, hi, at = trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual)
+    G = bounds.size - 1
+    if not check or at.size == 0:
+        return lo, hi, at
+    changed = np.zeros(G, dtype=np.bool_)
+    big = 0.0
+    for g in range(G):
+        if lo[g] != bounds[g] or hi[g] != bounds[g + 1] - 1:
+            changed[g] = True
+            # The coincidence scale of the trimmed groups laid end to end, as _flatten lays them.
+            big = max(big, largest_coordinate(xy, flat[lo[g]:hi[g] + 1]))
+    repeat = np.zeros(flat.size, dtype=np.bool_)
+    n_kept = 0
+    kept = np.empty(at.size, dtype=np.intp)
+    for g in range(G):
+        if not changed[g]:
+            continue
+        n = hi[g] - lo[g] + 1
+        if n > 2:
+            T = span_residual_sum(xy, c4, flat, repeat, lo[g], hi[g] + 1, big, m2_fit, zero_residual, eps)
+            r = T / table[max(n - 2, 1)]
+            if r != r or r > 1.0:
+                lo[g], hi[g] = bounds[g], bounds[g + 1] - 1
+                continue
+        for q in range(bounds[g], lo[g]):
+            kept[n_kept] = q
+            n_kept += 1
+        for q in range(hi[g] + 1, bounds[g + 1]):
+            kept[n_kept] = q
+            n_kept += 1
+    return lo, hi, kept[:n_kept].copy()
+
+
+@njit
 def largest_coordinate(xy, flat):
     # np.abs(P).max() over all groups' members: the scale of the coincidence tests.
     big = 0.0
@@ -161,6 +210,49 @@ def group_scatter(xy, flat, a, b):
 
 
 @njit
+def span_residual_sum(xy, c4, flat, repeat, a, b, big, m2, zero_residual, eps):
+    # The T of residual_sums for the members flat[a:b] (at least one) less
+    # those flagged in ``repeat`` after the first (a corner beam that two
+    # joined groups both hold counts once), with the coincidence scale
+    # ``big`` of the batch the group is tested in. Sums in member order, as
+    # residual_sums sums the members of a concatenated array.
+    n = 0.0
+    sx = sy = 0.0
+    for q in range(a, b):
+        if q == a or not repeat[q]:
+            n += 1.0
+            sx += xy[flat[q], 0]
+            sy += xy[flat[q], 1]
+    mx, my = sx / n, sy / n
+    sxx = sxy = syy = 0.0
+    for q in range(a, b):
+        if q == a or not repeat[q]:
+            qx, qy = xy[flat[q], 0] - mx, xy[flat[q], 1] - my
+            sxx += qx * qx
+            sxy += qx * qy
+            syy += qy * qy
+    theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+    c, s = np.cos(theta), np.sin(theta)
+    rho = mx * c + my * s
+    lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
+    tol = 64.0 * eps * big
+    if lam_max <= n * (tol * tol):
+        return np.inf
+    total = 0.0
+    for q in range(a, b):
+        if q != a and repeat[q]:
+            continue
+        p = flat[q]
+        d = xy[p, 0] * c + xy[p, 1] * s - rho
+        var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s + m2
+        if var > 0:
+            total += d * d / var
+        elif not abs(d) <= zero_residual:
+            total += np.inf
+    return total
+
+
+@njit
 def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
     # _residual_sums: each group's sum of d^2 / (n^T S n + m2) about its
     # TLS line (_tls_lines' formulas); 0 for an empty group, inf for a
@@ -168,29 +260,11 @@ def residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps):
     G = bounds.size - 1
     T = np.zeros(G)
     big = largest_coordinate(xy, flat)
+    repeat = np.zeros(flat.size, dtype=np.bool_)
     for g in range(G):
         a, b = bounds[g], bounds[g + 1]
-        if b == a:
-            continue
-        n, mx, my, sxx, sxy, syy = group_scatter(xy, flat, a, b)
-        theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
-        c, s = np.cos(theta), np.sin(theta)
-        rho = mx * c + my * s
-        lam_max = 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy))
-        tol = 64.0 * eps * big
-        if lam_max <= n * (tol * tol):
-            T[g] = np.inf
-            continue
-        total = 0.0
-        for q in range(a, b):
-            p = flat[q]
-            d = xy[p, 0] * c + xy[p, 1] * s - rho
-            var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s + m2
-            if var > 0:
-                total += d * d / var
-            elif not abs(d) <= zero_residual:
-                total += np.inf
-        T[g] = total
+        if b > a:
+            T[g] = span_residual_sum(xy, c4, flat, repeat, a, b, big, m2, zero_residual, eps)
     return T
 
 
@@ -276,6 +350,303 @@ def tls_fits(xy, c4, flat, bounds, eps):
     return rho_out, theta_out, C, bad
 
 
+@njit
+def _consistency_of(T, n, table):
+    # _consistency_ratio for one group: T over the chi-square quantile at
+    # n - 2 degrees of freedom; 0 for two points, inf where it is NaN.
+    if n <= 2:
+        return 0.0
+    r = T / table[max(n - 2, 1)]
+    return np.inf if r != r else r
+
+
+@njit
+def _score_pairs(xy, c4, ranges, bearings, beams, flat, bounds, repeat, lo, hi, own, which, gkind, gthreshold,
+                 gper_metre, gm2, glimit, cos_incidence, max_invalid, table, kink_limit, m2, zero_residual, eps):
+    # merge_consistent's score(): for each pair (i, i + 1), i in which, the
+    # larger of the union's consistency ratio and its junction statistic
+    # over kink_limit (inf when the two are not adjacent), and the union's
+    # T. Group i is the input groups lo[i] .. hi[i], joined. The
+    # coincidence scale is that of all unions of the batch, as
+    # _residual_sums sees them laid end to end.
+    W = which.size
+    ratio = np.full(W, np.inf)
+    T_union = np.full(W, np.nan)
+    adjacent = np.zeros(W, dtype=np.bool_)
+    pair = np.empty(2, dtype=np.intp)
+    big = 0.0
+    for t in range(W):
+        i = which[t]
+        a, mid, b = bounds[lo[i]], bounds[lo[i + 1]], bounds[hi[i + 1] + 1]
+        last, first = beams[flat[mid - 1]], beams[flat[mid]]
+        ok = first >= last and first - last - 1 <= max_invalid
+        if ok and first > last:
+            pair[0], pair[1] = flat[mid - 1], flat[mid]
+            far, gap, status = gap_breaks(xy, c4, ranges, bearings, beams, pair, gkind, gthreshold, gper_metre,
+                                          gm2, glimit, cos_incidence, max_invalid)
+            if status != OK:
+                return ratio, T_union, UNJUDGED
+            ok = not (far[0] or gap[0])
+        adjacent[t] = ok
+        if ok:
+            big = max(big, largest_coordinate(xy, flat[a:b]))
+    for t in range(W):
+        if not adjacent[t]:
+            continue
+        i = which[t]
+        a, b = bounds[lo[i]], bounds[hi[i + 1] + 1]
+        T = span_residual_sum(xy, c4, flat, repeat, a, b, big, m2, zero_residual, eps)
+        T_union[t] = T
+        n = 0
+        for q in range(a, b):
+            n += q == a or not repeat[q]
+        whole = 0.0
+        if n > 2:
+            whole = T / table[max(n - 2, 1)]
+            if whole != whole:
+                whole = np.inf
+        excess = T - (own[i] + own[i + 1])  # NaN for inf - inf, which np.maximum keeps
+        kink = (max(excess, 0.0) if excess == excess else np.nan) / kink_limit
+        ratio[t] = np.inf if kink != kink else max(whole, kink)
+    return ratio, T_union, OK
+
+
+@njit
+def merge_rounds(xy, c4, ranges, bearings, beams, flat, bounds, own_in, gkind, gthreshold, gper_metre, gm2, glimit,
+                 cos_incidence, max_invalid, table, kink_limit, m2, zero_residual, eps):
+    # postprocess._merge_consistent on positions: rounds of best-first
+    # merges of adjacent groups, after each of which the pairs around the
+    # new unions are scored again. A group is always a run of input groups
+    # (lo[i] .. hi[i]); a beam two neighbours share counts once (repeat).
+    # Returns, for the groups after the merges, the first and last input
+    # group of each, their T, the (first, last) positions of the unions in
+    # the order they were made, and a status.
+    G = bounds.size - 1
+    repeat = np.zeros(flat.size, dtype=np.bool_)
+    for g in range(1, G):
+        repeat[bounds[g]] = flat[bounds[g]] == flat[bounds[g] - 1]
+    lo = np.arange(G)
+    hi = np.arange(G)
+    own = own_in.copy()
+    made = np.empty((max(G - 1, 0), 2), dtype=np.intp)
+    n_made = 0
+    n = G
+    which = np.arange(max(n - 1, 0))
+    rank_r, rank_T, status = _score_pairs(xy, c4, ranges, bearings, beams, flat, bounds, repeat, lo, hi, own, which,
+                                          gkind, gthreshold, gper_metre, gm2, glimit, cos_incidence, max_invalid,
+                                          table, kink_limit, m2, zero_residual, eps)
+    while status == OK:
+        cand = np.flatnonzero(rank_r[:n - 1] <= 1.0)
+        if cand.size == 0:
+            break
+        # sorted((r, i)): a stable sort on r of the candidates, listed by i.
+        order = cand[np.argsort(rank_r[cand], kind="mergesort")]
+        taken = np.zeros(n, dtype=np.bool_)
+        chosen = np.zeros(n - 1, dtype=np.bool_)
+        for i in order:
+            if not taken[i] and not taken[i + 1]:
+                taken[i] = taken[i + 1] = True
+                chosen[i] = True
+        picked = np.flatnonzero(chosen)
+        for k in range(picked.size - 1, -1, -1):  # from the end, so the earlier positions stay valid
+            i = picked[k]
+            made[n_made, 0], made[n_made, 1] = flat[bounds[lo[i]]], flat[bounds[hi[i + 1] + 1] - 1]
+            n_made += 1
+            hi[i] = hi[i + 1]
+            own[i] = rank_T[i]
+            hi[i + 1:n - 1] = hi[i + 2:n].copy()
+            lo[i + 1:n - 1] = lo[i + 2:n].copy()
+            own[i + 1:n - 1] = own[i + 2:n].copy()
+            rank_r[i:n - 2] = rank_r[i + 1:n - 1].copy()
+            rank_T[i:n - 2] = rank_T[i + 1:n - 1].copy()
+            n -= 1
+        # Where each union is now: chosen pairs before it each removed one group.
+        near = np.zeros(max(n - 1, 0), dtype=np.bool_)
+        for k in range(picked.size):
+            at = picked[k] - k
+            for j in (at - 1, at):
+                if 0 <= j < n - 1:
+                    near[j] = True
+        which = np.flatnonzero(near)
+        r, Tu, status = _score_pairs(xy, c4, ranges, bearings, beams, flat, bounds, repeat, lo, hi, own, which,
+                                     gkind, gthreshold, gper_metre, gm2, glimit, cos_incidence, max_invalid, table,
+                                     kink_limit, m2, zero_residual, eps)
+        rank_r[which] = r
+        rank_T[which] = Tu
+    return lo[:n].copy(), hi[:n].copy(), own[:n].copy(), made[:n_made].copy(), status
+
+
+@njit
+def two_line_break(xy, pos):
+    # postprocess._two_line_break on the points xy[pos] (at least 4): the
+    # cut k that minimises the two pieces' TLS residual sums, from running
+    # sums of the coordinates about the first point, taken forwards and
+    # backwards in the order np.cumsum takes them.
+    n = pos.size
+    x0, y0 = xy[pos[0], 0], xy[pos[0], 1]
+    head = np.zeros((n, 6))
+    tail = np.zeros((n, 6))
+    acc = np.zeros(6)
+    for q in range(n):
+        x, y = xy[pos[q], 0] - x0, xy[pos[q], 1] - y0
+        acc[0] += 1.0
+        acc[1] += x
+        acc[2] += y
+        acc[3] += x * x
+        acc[4] += x * y
+        acc[5] += y * y
+        head[q] = acc
+    acc[:] = 0.0
+    for q in range(n - 1, -1, -1):
+        x, y = xy[pos[q], 0] - x0, xy[pos[q], 1] - y0
+        acc[0] += 1.0
+        acc[1] += x
+        acc[2] += y
+        acc[3] += x * x
+        acc[4] += x * y
+        acc[5] += y * y
+        tail[q] = acc
+    best, best_cost = 2, np.inf
+    for k in range(2, n - 1):  # pieces [:k] and [k:], each of at least 2 points
+        cost = _scatter_min(head[k - 1]) + _scatter_min(tail[k])
+        if cost != cost:  # np.argmin stops at the first NaN
+            return k
+        if cost < best_cost:
+            best, best_cost = k, cost
+    return best
+
+
+@njit
+def _scatter_min(c):
+    # The smaller eigenvalue of the scatter matrix from the sums (n, Σx, Σy, Σxx, Σxy, Σyy).
+    n, sx, sy, sxx, sxy, syy = c[0], c[1], c[2], c[3], c[4], c[5]
+    cxx, cxy, cyy = sxx - sx * sx / n, sxy - sx * sy / n, syy - sy * sy / n
+    return 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+
+
+@njit
+def _ratios(T, bounds, table):
+    # _consistency_ratio from the groups' T.
+    G = bounds.size - 1
+    out = np.zeros(G)
+    for g in range(G):
+        n = bounds[g + 1] - bounds[g]
+        if n > 2:
+            r = T[g] / table[max(n - 2, 1)]
+            out[g] = np.inf if r != r else r
+    return out
+
+
+@njit
+def split_rounds(xy, c4, beams, flat, bounds, min_points, table, m2, zero_residual, eps):
+    # postprocess._split_inconsistent on positions: groups whose residual
+    # sum fails the consistency test are cut where two lines fit best, and
+    # the pieces tested again, round by round, until every piece passes or
+    # is too small. Returns the number of failing input groups; the kept
+    # groups laid end to end (flat, bounds) in the order of (first, last)
+    # beam, their T; the beams ending the first piece of every cut; the
+    # positions of the dropped members; the (first, last) positions of the
+    # pieces kept.
+    T = residual_sums(xy, c4, flat, bounds, m2, zero_residual, eps)
+    ratio = _ratios(T, bounds, table)
+    G = bounds.size - 1
+    n_bad = 0
+    for g in range(G):
+        n_bad += ratio[g] > 1.0
+    empty = np.empty(0, dtype=np.intp)
+    if n_bad == 0:
+        return 0, flat, bounds, T, empty, empty, np.empty((0, 2), dtype=np.intp)
+    # Kept groups as (start, stop) into a buffer; the pieces partition the members, so it never fills.
+    buf = np.empty(flat.size, dtype=np.intp)
+    used = 0
+    starts = np.empty(2 * G + flat.size, dtype=np.intp)
+    stops = np.empty_like(starts)
+    out_T = np.empty(starts.size)
+    n_out = 0
+    cuts = np.empty(flat.size, dtype=np.intp)
+    n_cuts = 0
+    dropped = np.empty(flat.size, dtype=np.intp)
+    n_dropped = 0
+    made = np.empty((flat.size, 2), dtype=np.intp)
+    n_made = 0
+    # The failing groups of a round, laid end to end.
+    fail = np.empty(flat.size, dtype=np.intp)
+    fail_b = np.zeros(G + 1, dtype=np.intp)
+    n_fail = 0
+    for g in range(G):
+        a, b = bounds[g], bounds[g + 1]
+        if ratio[g] > 1.0:
+            fail[fail_b[n_fail]:fail_b[n_fail] + b - a] = flat[a:b]
+            fail_b[n_fail + 1] = fail_b[n_fail] + b - a
+            n_fail += 1
+        else:
+            buf[used:used + b - a] = flat[a:b]
+            starts[n_out], stops[n_out], out_T[n_out] = used, used + b - a, T[g]
+            used += b - a
+            n_out += 1
+    while n_fail:
+        pieces = np.empty(fail_b[n_fail], dtype=np.intp)
+        piece_b = np.zeros(2 * n_fail + 1, dtype=np.intp)
+        n_pieces = 0
+        for f in range(n_fail):
+            pos = fail[fail_b[f]:fail_b[f + 1]]
+            if pos.size < 4:  # no two pieces of two points: not a line at all
+                dropped[n_dropped:n_dropped + pos.size] = pos
+                n_dropped += pos.size
+                continue
+            k = two_line_break(xy, pos)
+            cuts[n_cuts] = beams[pos[k - 1]]
+            n_cuts += 1
+            for lo, hi in ((0, k), (k, pos.size)):
+                if hi - lo >= min_points:
+                    at = piece_b[n_pieces]
+                    pieces[at:at + hi - lo] = pos[lo:hi]
+                    piece_b[n_pieces + 1] = at + hi - lo
+                    n_pieces += 1
+                else:
+                    dropped[n_dropped:n_dropped + hi - lo] = pos[lo:hi]
+                    n_dropped += hi - lo
+        if n_pieces == 0:
+            break
+        p_flat = pieces[:piece_b[n_pieces]]
+        p_bounds = piece_b[:n_pieces + 1]
+        p_T = residual_sums(xy, c4, p_flat, p_bounds, m2, zero_residual, eps)
+        again = _ratios(p_T, p_bounds, table)
+        fail = np.empty(p_flat.size, dtype=np.intp)
+        fail_b = np.zeros(n_pieces + 1, dtype=np.intp)
+        n_fail = 0
+        for g in range(n_pieces):
+            a, b = p_bounds[g], p_bounds[g + 1]
+            if again[g] > 1.0:
+                fail[fail_b[n_fail]:fail_b[n_fail] + b - a] = p_flat[a:b]
+                fail_b[n_fail + 1] = fail_b[n_fail] + b - a
+                n_fail += 1
+            else:
+                buf[used:used + b - a] = p_flat[a:b]
+                starts[n_out], stops[n_out], out_T[n_out] = used, used + b - a, p_T[g]
+                used += b - a
+                n_out += 1
+                made[n_made, 0], made[n_made, 1] = p_flat[a], p_flat[b - 1]
+                n_made += 1
+    # Sorted by (first beam, last beam), stably, as list.sort sorts them.
+    key = np.empty(n_out, dtype=np.int64)
+    span = np.int64(beams.max()) + 1 if beams.size else np.int64(1)
+    for g in range(n_out):
+        key[g] = np.int64(beams[buf[starts[g]]]) * span + np.int64(beams[buf[stops[g] - 1]])
+    order = np.argsort(key, kind="mergesort")
+    out_b = np.zeros(n_out + 1, dtype=np.intp)
+    for j in range(n_out):
+        g = order[j]
+        out_b[j + 1] = out_b[j] + stops[g] - starts[g]
+    out_flat = np.empty(out_b[n_out], dtype=np.intp)
+    T_sorted = np.empty(n_out)
+    for j in range(n_out):
+        g = order[j]
+        out_flat[out_b[j]:out_b[j + 1]] = buf[starts[g]:stops[g]]
+        T_sorted[j] = out_T[g]
+    return n_bad, out_flat, out_b, T_sorted, cuts[:n_cuts].copy(), dropped[:n_dropped].copy(), made[:n_made].copy()
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 @njit
 def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre, m2, limit, cos_incidence,
@@ -354,5 +725,6 @@ def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps
     return 1, rho, theta, p11, p12, p22, mergeable
 
 
-KERNELS = {"trim": trim, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
-           "union_test": union_test}
+KERNELS = {"trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
+           "union_test": union_test, "merge_rounds": merge_rounds,
+           "split_rounds": split_rounds}

@@ -267,16 +267,24 @@ def chi2_thresholds(alpha: float, dof: Any) -> np.ndarray:
         raise ConfigError(f"dof must be positive integers, got {given.ravel()[np.flatnonzero(k != given)[0]]!r}")
     if k.min() < 1:
         raise ConfigError(f"dof must be positive integers, got {int(k.min())}")
+    return _chi2_table(alpha, int(k.max())).take(k)
+
+
+def _chi2_table(alpha: float, max_dof: int) -> np.ndarray:
+    """The read-only table behind :func:`chi2_thresholds`: entry ``k`` is the quantile at ``k`` dof.
+
+    Entry 0 is NaN; the table covers at least ``max_dof``. For the compiled
+    kernels, which look quantiles up themselves; ``alpha`` is not validated.
+    """
     table = _CHI2_TABLES.get(alpha)
-    need = int(k.max())
-    if table is None or table.size <= need:
+    if table is None or table.size <= max_dof:
         from scipy.stats import chi2
 
-        size = max(64, 1 << need.bit_length())
+        size = max(64, 1 << int(max_dof).bit_length())
         table = np.concatenate(([np.nan], chi2.ppf(1.0 - alpha, np.arange(1, size + 1))))
         table.flags.writeable = False
         _CHI2_TABLES[alpha] = table
-    return table.take(k)
+    return table
 
 
 @functools.lru_cache(maxsize=4096)

@@ -41,7 +41,8 @@ import numpy as np
 from . import _compiled
 from .errors import ConfigError, FitError, ShapeError
 from .fitting import _TLS_EPS, _tls_trusted, _trusted_points
-from .gating import EuclideanGate, Gate, MahalanobisGate, _family_threshold, accept_jointly, chi2_thresholds
+from .gating import (EuclideanGate, Gate, MahalanobisGate, _chi2_table, _family_threshold, accept_jointly,
+                     chi2_thresholds)
 from .gaussian import ScanPoints, point_line_residual_variance
 from .geometry import Line, Segment, normalize_line
 from .preprocess import _cos_deg, spacing_excess
@@ -752,29 +753,18 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     """
     arrays = [_indices_of(g) for g in groups]
     gate = criteria.end_gate
-    empty = {"n_trimmed": 0, "trimmed_indices": np.empty(0, np.intp)}
     if gate is None or criteria.max_end_trim == 0 or not arrays:
-        return StageResult(tuple(arrays), empty)
-    from .gating import sidak_alpha
-
-    limit = float(chi2_thresholds(sidak_alpha(gate.alpha, 2), [1])[0])
+        return StageResult(tuple(arrays), {"n_trimmed": 0, "trimmed_indices": np.empty(0, np.intp)})
     if keep is not None and (int(keep) != keep or keep < 4):
         raise ConfigError(f"trim_ends: keep must be an integer >= 4, got {keep!r}")
     floor = max(criteria.min_points, 4) if keep is None else int(keep)
+    fast = _trim_compiled(points, arrays, criteria, floor, check=False)
+    if fast is not None:
+        return fast
+    limit = _end_limit(gate)
     trimmed: list[int] = []
     active = [k for k, a in enumerate(arrays) if a.size > floor]
-    kernels = _compiled.kernels("postprocess") if active else None
-    if kernels is not None:
-        flat, bounds = _flatten(points, [arrays[k] for k in active])
-        lo, hi, at = kernels["trim"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
-                                     flat, bounds, limit,
-                                     float(gate.model_sigma) ** 2, int(criteria.max_end_trim), floor, _ZERO_RESIDUAL)
-        trimmed = points.indices.take(flat.take(at)).tolist()
-        starts = bounds[:-1]
-        for g, k in enumerate(active):
-            if lo[g] != starts[g] or hi[g] != bounds[g + 1] - 1:
-                arrays[k] = arrays[k][lo[g] - starts[g]:hi[g] - starts[g] + 1]
-    elif active:
+    if active:
         # The sums of every group once; a trimmed end is subtracted from them,
         # so a later round costs no pass over the members.
         flat, bounds = _flatten(points, [arrays[k] for k in active])
@@ -812,6 +802,44 @@ def trim_ends(points: ScanPoints, groups: Sequence[np.ndarray],
     return StageResult(tuple(arrays), {"n_trimmed": len(trimmed), "trimmed_indices": lost})
 
 
+def _end_limit(gate: MahalanobisGate) -> float:
+    """The end test's chi-square limit: one degree of freedom at the Šidák level of two ends."""
+    from .gating import sidak_alpha
+
+    return float(chi2_thresholds(sidak_alpha(gate.alpha, 2), [1])[0])
+
+
+def _trim_compiled(points: ScanPoints, arrays: list[np.ndarray], criteria: SegmentCriteria, floor: int,
+                   check: bool) -> StageResult | None:
+    """:func:`trim_ends` (with ``check``, :func:`_trim_lines`) in one kernel call; None when the kernels are off.
+
+    ``arrays`` is the caller's list, changed in place like the numpy path's.
+    """
+    kernels = _compiled.kernels("postprocess")
+    if kernels is None:
+        return None
+    active = [k for k, a in enumerate(arrays) if a.size > floor]
+    if not active:
+        return StageResult(tuple(arrays), {"n_trimmed": 0, "trimmed_indices": np.empty(0, np.intp)})
+    flat, bounds = _flatten(points, [arrays[k] for k in active])
+    consistency = criteria.consistency_gate if check else None
+    table = _chi2_table(consistency.alpha, max(int(flat.size) - 2, 1)) if consistency is not None else np.ones(1)
+    end_gate = criteria.end_gate
+    lo, hi, at = kernels["trim_lines"](
+        np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)), flat, bounds,
+        _end_limit(end_gate), float(end_gate.model_sigma) ** 2, int(criteria.max_end_trim), int(floor),
+        _ZERO_RESIDUAL, consistency is not None, table,
+        float(consistency.model_sigma) ** 2 if consistency is not None else 0.0, _EPS)
+    if at.size:
+        starts = bounds[:-1].tolist()
+        ends = (bounds[1:] - 1).tolist()
+        for g, (k, a, b, l, h) in enumerate(zip(active, starts, ends, lo.tolist(), hi.tolist())):
+            if l != a or h != b:
+                arrays[k] = arrays[k][l - a:h - a + 1]
+    lost = np.unique(points.indices.take(flat.take(at))) if at.size else np.empty(0, np.intp)
+    return StageResult(tuple(arrays), {"n_trimmed": int(at.size), "trimmed_indices": lost})
+
+
 def _trim_lines(points: ScanPoints, groups: Sequence[np.ndarray], criteria: SegmentCriteria) -> StageResult:
     """:func:`trim_ends` where the group, trimmed, is one line (the test of :func:`split_inconsistent`).
 
@@ -826,6 +854,10 @@ def _trim_lines(points: ScanPoints, groups: Sequence[np.ndarray], criteria: Segm
     consistency gate every trim is kept.
     """
     arrays = [_indices_of(g) for g in groups]
+    if criteria.end_gate is not None and criteria.max_end_trim and arrays:
+        fast = _trim_compiled(points, list(arrays), criteria, 4, check=True)  # drop_small follows: keep 4
+        if fast is not None:
+            return fast
     tested = trim_ends(points, arrays, criteria, keep=4)  # drop_small follows
     gate = criteria.consistency_gate
     changed = [k for k, (a, b) in enumerate(zip(arrays, tested.items)) if a.size != b.size]
@@ -1036,7 +1068,9 @@ def _two_line_break(xy: np.ndarray) -> int:
     sums, the smallest eigenvalue of each piece's scatter matrix, computed for
     every ``k`` at once from running sums.
     """
-    q = xy - xy.mean(axis=0)
+    # About the first point, not the mean: the same sums then come out of the
+    # compiled kernel's loop (a mean is summed pairwise by numpy).
+    q = xy - xy[0]
     x, y = q[:, 0], q[:, 1]
 
     def scatter_min(cols: np.ndarray) -> np.ndarray:
@@ -1113,6 +1147,9 @@ def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
     if gate is None or not arrays:
         return StageResult(tuple(arrays), empty), None
     flat, bounds = _flatten(points, arrays)
+    fast = _split_rounds_compiled(points, arrays, flat, bounds, criteria, empty)
+    if fast is not None:
+        return fast
     T = _residual_sums(points, flat, bounds, gate)
     bad = _consistency_ratio(points, flat, bounds, gate, T) > 1.0
     if not bad.any():
@@ -1150,6 +1187,30 @@ def _split_inconsistent(points: ScanPoints, arrays: list[np.ndarray],
     return result, [t for _, t in out]
 
 
+def _split_rounds_compiled(points: ScanPoints, arrays: list[np.ndarray], flat: np.ndarray, bounds: np.ndarray,
+                           criteria: SegmentCriteria,
+                           empty: dict[str, Any]) -> tuple[StageResult, list[float]] | None:
+    """:func:`_split_inconsistent`'s rounds in one kernel call; None when the kernels are off."""
+    kernels = _compiled.kernels("postprocess")
+    if kernels is None:
+        return None
+    gate = criteria.consistency_gate
+    table = _chi2_table(gate.alpha, max(int(flat.size) - 2, 1))
+    n_bad, out_flat, out_bounds, T, cuts, dropped, made = kernels["split_rounds"](
+        np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+        np.ascontiguousarray(points.indices), flat, bounds, int(criteria.min_points), table,
+        float(gate.model_sigma) ** 2, _ZERO_RESIDUAL, _EPS)
+    if not n_bad:
+        return StageResult(tuple(arrays), empty), T.tolist()
+    beams = points.indices.take(out_flat)
+    b = out_bounds.tolist()
+    lost = np.unique(points.indices.take(dropped)) if dropped.size else np.empty(0, np.intp)
+    piece_ranges = sorted(zip(points.indices.take(made[:, 0]).tolist(), points.indices.take(made[:, 1]).tolist()))
+    return StageResult(tuple(beams[lo:hi] for lo, hi in zip(b[:-1], b[1:])),
+                       {"n_inconsistent": int(n_bad), "n_splits": int(cuts.size), "split_after": sorted(cuts.tolist()),
+                        "piece_ranges": piece_ranges, "dropped_indices": lost}), T.tolist()
+
+
 def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Sequence[int],
                     criteria: SegmentCriteria, gate: Gate) -> np.ndarray:
     """For each ``i`` in ``which``: whether group ``i + 1`` continues group ``i`` in beam order.
@@ -1169,6 +1230,14 @@ def _adjacent_pairs(points: ScanPoints, members: Sequence[np.ndarray], which: Se
         far, gap = _gap_breaks(points, ends, criteria, gate)
         ok[apart] = ~(far | gap)[::2]  # pairs (0, 1), (2, 3), ...; (1, 2) joins two different pairs
     return ok
+
+
+def _union_many(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """:func:`_union_of` of neighbours in beam order, left to right."""
+    joined = parts[0]
+    for b in parts[1:]:
+        joined = _union_of(joined, b)
+    return joined
 
 
 def _union_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -1230,11 +1299,14 @@ def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: S
     gap_gate = criteria.gap_gate if gate is None else gate
     kink_limit = float(chi2_thresholds(criteria.merge_alpha, [2])[0])
     # Each group's own statistic, kept up to date through the merges.
+    flat, bounds = _flatten(points, members)
     if own is None:
-        flat, bounds = _flatten(points, members)
         own = _residual_sums(points, flat, bounds, consistency).tolist()
     else:
         own = list(own)
+    fast = _merge_rounds_compiled(points, members, flat, bounds, own, criteria, gap_gate, kink_limit)
+    if fast is not None:
+        return fast
 
     def score(which: list[int]) -> list[tuple[float, np.ndarray | None, float]]:
         """(ratio, union indices, union T) of group ``i`` with ``i + 1``; inf when not adjacent."""
@@ -1283,6 +1355,38 @@ def _merge_consistent(points: ScanPoints, members: list[np.ndarray], criteria: S
             ranked[k] = v
     merged_ranges.sort()
     return StageResult(tuple(members), {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
+
+
+def _merge_rounds_compiled(points: ScanPoints, members_in: list[np.ndarray], flat: np.ndarray, bounds: np.ndarray,
+                           own: list[float], criteria: SegmentCriteria, gap_gate: Gate,
+                           kink_limit: float) -> StageResult | None:
+    """:func:`_merge_consistent`'s rounds in one kernel call; None where the numpy path must run.
+
+    That is: the kernels are off, the gap gate is not a built-in one, or a
+    gap test met a value it cannot judge (the numpy path then raises).
+    """
+    kernels = _compiled.kernels("postprocess")
+    kernel_gate = _compiled.gate_parameters(gap_gate, dof=2)
+    if kernels is None or kernel_gate is None or np.any(bounds[1:] == bounds[:-1]):
+        return None
+    consistency = criteria.consistency_gate
+    table = _chi2_table(consistency.alpha, max(int(flat.size) - 2, 1))
+    first, last, _, made, status = kernels["merge_rounds"](
+        np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+        np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.polar[:, 1]),
+        np.ascontiguousarray(points.indices), flat, bounds, np.asarray(own, dtype=np.float64), *kernel_gate,
+        float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid), table, kink_limit,
+        float(consistency.model_sigma) ** 2, _ZERO_RESIDUAL, _EPS)
+    if status != _compiled.OK:
+        return None
+    if not made.size:
+        members = tuple(members_in)
+    else:
+        members = tuple(members_in[a] if a == b else
+                        _union_many([members_in[k] for k in range(a, b + 1)])
+                        for a, b in zip(first.tolist(), last.tolist()))
+    merged_ranges = sorted(zip(points.indices.take(made[:, 0]).tolist(), points.indices.take(made[:, 1]).tolist()))
+    return StageResult(members, {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
 
 
 # -- stage 4: overlaps -------------------------------------------------------------

@@ -10,6 +10,8 @@ off.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -276,3 +278,113 @@ def test_compiled_accumulator_clusters_equal_scipy_labels(connectivity, wrap, mo
     acc[1, 4] = acc[4, 0] = 12
     labels, count = _accumulator_clusters(acc, 10, connectivity, True)
     assert count == 1 and labels[1, 4] == labels[4, 0] == 1
+
+
+def _cut_walls(seed):
+    """The wall runs of simulated scans cut into pieces: some share their end beam, some leave beams out."""
+    from probseg.preprocess import preprocess
+
+    rng = np.random.default_rng(seed)
+    for world in ("office", "random_polygons"):
+        for frame in simulated_frames(world, 2, seed=seed):
+            points = preprocess(frame.scan, filter_outliers=False).points
+            hit = np.asarray(frame.truth.hit_id).take(points.indices)
+            groups = []
+            # Runs of one wall, two walls (a corner for the junction test to refuse) now and then.
+            edges = np.flatnonzero(np.diff(hit)) + 1
+            runs = np.split(np.arange(len(points)), edges)
+            k = 0
+            while k < len(runs):
+                run = np.concatenate(runs[k:k + 2]) if rng.random() < 0.2 else runs[k]
+                k += 2 if run.size > runs[k].size else 1
+                if run.size < 8:
+                    continue
+                cuts = np.sort(rng.choice(np.arange(4, run.size - 3), size=min(int(rng.integers(1, 4)), run.size - 7),
+                                          replace=False))
+                bounds = [0, *cuts.tolist(), run.size]
+                for lo, hi in zip(bounds[:-1], bounds[1:]):
+                    lo2 = lo - 1 if lo and rng.random() < 0.3 else lo  # share the previous piece's last beam
+                    hi2 = hi - int(rng.integers(1, 3)) if rng.random() < 0.2 else hi  # leave out beams
+                    if hi2 - lo2 >= 3:
+                        groups.append(points.indices[run[lo2:hi2]])
+            yield points, groups
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_merge_rounds_equal_the_numpy_rounds(seed, monkeypatch):
+    from probseg.gating import EuclideanGate, MahalanobisGate
+    from probseg.postprocess import merge_consistent
+
+    settings = ((SegmentCriteria(), None), (SegmentCriteria(merge_alpha=0.2, max_invalid=0), None),
+                (SegmentCriteria(), MahalanobisGate()), (SegmentCriteria(), EuclideanGate(0.5)),
+                (SegmentCriteria(consistency_gate=MahalanobisGate(alpha=0.05, model_sigma=0.0)), None))
+    merged = refused = 0
+    for (points, groups), (criteria, gate) in itertools.product(list(_cut_walls(seed)), settings):
+        fast = merge_consistent(points, groups, criteria, gate)
+        with monkeypatch.context() as m:
+            _numpy_only(m)
+            slow = merge_consistent(points, groups, criteria, gate)
+        assert len(fast.items) == len(slow.items)
+        for a, b in zip(fast.items, slow.items):
+            np.testing.assert_array_equal(a, b)
+        assert fast.diagnostics == slow.diagnostics
+        merged += slow.diagnostics["n_merged"]
+        # Neighbours left apart that touch (share a beam or follow on): pairs the tests refused.
+        refused += sum(int(b[0]) - int(a[-1]) <= 1 for a, b in zip(slow.items[:-1], slow.items[1:]))
+    assert merged > 0 and refused > 0  # the scenes exercise both outcomes
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_split_rounds_equal_the_numpy_rounds(seed, monkeypatch):
+    from probseg.gating import MahalanobisGate
+    from probseg.postprocess import split_inconsistent
+
+    settings = (SegmentCriteria(), SegmentCriteria(min_points=3),
+                SegmentCriteria(consistency_gate=MahalanobisGate(alpha=0.05, model_sigma=0.0)))
+    splits = kept_whole = 0
+    for (points, groups), criteria in itertools.product(list(_cut_walls(seed)), settings):
+        # Whole runs too, across corners, and a group of one point repeated (no line: it fails and is dropped).
+        whole = [np.concatenate((a, b[b > a[-1]])) for a, b in zip(groups[:-1:3], groups[1::3])]
+        tested = groups + whole + [np.repeat(groups[0][:1], 5)]
+        fast = split_inconsistent(points, tested, criteria)
+        with monkeypatch.context() as m:
+            _numpy_only(m)
+            slow = split_inconsistent(points, tested, criteria)
+        assert len(fast.items) == len(slow.items)
+        for a, b in zip(fast.items, slow.items):
+            np.testing.assert_array_equal(a, b)
+        for key in ("n_inconsistent", "n_splits", "split_after", "piece_ranges"):
+            assert fast.diagnostics[key] == slow.diagnostics[key], key
+        np.testing.assert_array_equal(fast.diagnostics["dropped_indices"], slow.diagnostics["dropped_indices"])
+        splits += slow.diagnostics["n_splits"]
+        kept_whole += len(slow.items) - slow.diagnostics["n_splits"] > 0
+    assert splits > 0 and kept_whole > 0  # the scenes exercise both outcomes
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_trim_lines_equal_the_numpy_path(seed, monkeypatch):
+    """The end trim with the consistency check after it: a group still bent keeps its ends, both ways."""
+    from probseg.gating import MahalanobisGate
+    from probseg.postprocess import _trim_lines
+
+    rng = np.random.default_rng(seed)
+    points, groups = _foreign_end_groups(rng, 40)
+    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    groups = [g for g in groups if g.size]
+    # Two neighbouring groups as one: a bent group whose ends the test may take but the check gives back.
+    groups += [np.union1d(a, b) for a, b in zip(groups[:-1:2], groups[1::2])]
+    reverted = 0
+    for criteria in (SegmentCriteria(), SegmentCriteria(consistency_gate=None),
+                     SegmentCriteria(end_gate=MahalanobisGate(alpha=0.05), max_end_trim=6)):
+        fast = _trim_lines(points, groups, criteria)
+        with monkeypatch.context() as m:
+            _numpy_only(m)
+            slow = _trim_lines(points, groups, criteria)
+            plain = trim_ends(points, groups, criteria, keep=4)
+        assert len(fast.items) == len(slow.items)
+        for a, b in zip(fast.items, slow.items):
+            np.testing.assert_array_equal(a, b)
+        assert fast.diagnostics["n_trimmed"] == slow.diagnostics["n_trimmed"]
+        np.testing.assert_array_equal(fast.diagnostics["trimmed_indices"], slow.diagnostics["trimmed_indices"])
+        reverted += plain.diagnostics["n_trimmed"] - slow.diagnostics["n_trimmed"]
+    assert reverted > 0  # the check gave some trims back
