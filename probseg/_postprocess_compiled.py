@@ -181,6 +181,33 @@ def trim_lines(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residu
 
 
 @njit
+def corner_offsets(xy, c4, flat, bounds, corner, eps):
+    # postprocess._corner_offsets: the normalised distance |d| / sqrt(n^T S n)
+    # of each corner point (positions) to the TLS line of its side flat[bounds[k]:bounds[k + 1]]
+    # (_tls_lines' formulas; NaN for a side without a line).
+    G = bounds.size - 1
+    out = np.empty(G)
+    big = largest_coordinate(xy, flat)
+    tol = 64.0 * eps * big
+    for g in range(G):
+        n, mx, my, sxx, sxy, syy = group_scatter(xy, flat, bounds[g], bounds[g + 1])
+        theta = 0.5 * np.arctan2(-2.0 * sxy, -(sxx - syy))
+        c, s = np.cos(theta), np.sin(theta)
+        rho = mx * c + my * s
+        if 0.5 * (sxx + syy + np.hypot(2.0 * sxy, sxx - syy)) <= n * (tol * tol):
+            out[g] = np.nan
+            continue
+        p = corner[g]
+        d = xy[p, 0] * c + xy[p, 1] * s - rho
+        var = c4[p, 0] * c * c + (c4[p, 1] + c4[p, 2]) * c * s + c4[p, 3] * s * s
+        if var > 0.0:
+            out[g] = abs(d) / np.sqrt(var)
+        else:  # as numpy divides: x / 0 is inf, 0 / 0 and a negative or NaN variance NaN
+            out[g] = np.inf if var == 0.0 and d != 0.0 and d == d else np.nan
+    return out
+
+
+@njit
 def largest_coordinate(xy, flat):
     # np.abs(P).max() over all groups' members: the scale of the coincidence tests.
     big = 0.0
@@ -725,6 +752,6 @@ def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps
     return 1, rho, theta, p11, p12, p22, mergeable
 
 
-KERNELS = {"trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
+KERNELS = {"corner_offsets": corner_offsets, "trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
            "union_test": union_test, "merge_rounds": merge_rounds,
            "split_rounds": split_rounds}

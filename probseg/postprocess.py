@@ -530,14 +530,14 @@ def _split_gaps(points: ScanPoints, groups: Sequence[PointGroup], criteria: Segm
     far[ends] = False
     gap[ends] = False
     cut = np.flatnonzero(far | gap) + 1  # split before these flat positions
+    members = points.indices.take(flat)
     if as_arrays:
-        whole: Any = _indices_of
-        piece: Any = lambda members, line: np.asarray(members, dtype=np.intp)  # noqa: E731
-    else:
-        whole = lambda g: g if isinstance(g, PointGroup) else PointGroup(_indices_of(g))  # noqa: E731
-        piece = PointGroup
-    if cut.size == 0:
-        pieces = [whole(g) for g in groups]
+        # Every piece is a slice of the members laid end to end: between the
+        # group bounds and the cuts, which lie strictly inside their groups.
+        edges = np.sort(np.concatenate((bounds, cut))).tolist() if cut.size else bounds.tolist()
+        pieces: list[Any] = [members[a:b] for a, b in zip(edges[:-1], edges[1:])]
+    elif cut.size == 0:
+        pieces = [g if isinstance(g, PointGroup) else PointGroup(_indices_of(g)) for g in groups]
     else:
         owner = (np.searchsorted(bounds, cut, side="right") - 1).tolist()
         cuts_of: dict[int, list[int]] = {}
@@ -546,17 +546,15 @@ def _split_gaps(points: ScanPoints, groups: Sequence[PointGroup], criteria: Segm
         pieces = []
         for k, g in enumerate(groups):
             if k not in cuts_of:
-                pieces.append(whole(g))
+                pieces.append(g if isinstance(g, PointGroup) else PointGroup(_indices_of(g)))
                 continue
             lo, hi = int(bounds[k]), int(bounds[k + 1])
             line = getattr(g, "line", None)
-            members = points.indices[flat[lo:hi]]
             edges = [0] + [c - lo for c in cuts_of[k]] + [hi - lo]
-            pieces.extend(piece(members[a:b], line) for a, b in zip(edges[:-1], edges[1:]))
+            pieces.extend(PointGroup(members[lo + a:lo + b], line) for a, b in zip(edges[:-1], edges[1:]))
     n_far, n_gap = int(np.count_nonzero(far)), int(np.count_nonzero(gap))
     if n_far or n_gap:
-        idx = points.indices[flat]
-        pairs = lambda mask: np.column_stack((idx[:-1][mask], idx[1:][mask])).astype(np.intp)  # noqa: E731
+        pairs = lambda mask: np.column_stack((members[:-1][mask], members[1:][mask])).astype(np.intp)  # noqa: E731
         far_pairs, gap_pairs = pairs(far), pairs(gap)
     else:
         far_pairs = gap_pairs = empty
@@ -619,9 +617,13 @@ def _corner_offsets(points: ScanPoints, sides: Sequence[np.ndarray], corner: np.
     ``corner[k]``; one batched fit for all of them.
     """
     flat, bounds = _flatten(points, sides)
+    pos = points.positions_of(corner)
+    kernels = _compiled.kernels("postprocess")
+    if kernels is not None and not np.any(bounds[1:] == bounds[:-1]):
+        return kernels["corner_offsets"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+                                         flat, bounds, pos, _EPS)
     rho, theta = _tls_lines(points, flat, bounds)
     c, s = np.cos(theta), np.sin(theta)
-    pos = points.positions_of(corner)
     xy = points.xy.take(pos, axis=0)
     d = xy[:, 0] * c + xy[:, 1] * s - rho
     var = _normal_variances(points, pos, c, s)

@@ -388,3 +388,23 @@ def test_compiled_trim_lines_equal_the_numpy_path(seed, monkeypatch):
         np.testing.assert_array_equal(fast.diagnostics["trimmed_indices"], slow.diagnostics["trimmed_indices"])
         reverted += plain.diagnostics["n_trimmed"] - slow.diagnostics["n_trimmed"]
     assert reverted > 0  # the check gave some trims back
+
+
+def test_compiled_corner_offsets_equal_numpy(monkeypatch):
+    from probseg.postprocess import _corner_offsets
+
+    rng = np.random.default_rng(4)
+    points, groups = _foreign_end_groups(rng, 30)
+    sides = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
+    sides = [g[1:] for g in sides if g.size >= 5]
+    corner = np.array([g[0] - 1 if g[0] > 0 else g[-1] for g in sides])
+    corner = np.where(np.isin(corner, points.indices), corner, [g[0] for g in sides])
+    sides.append(np.repeat(sides[0][:1], 3))  # coincident points: no line, NaN both ways
+    corner = np.append(corner, sides[1][0])
+    fast = _corner_offsets(points, sides, corner)
+    with monkeypatch.context() as m:
+        _numpy_only(m)
+        slow = _corner_offsets(points, sides, corner)
+    # A corner on its side's line has d of round-off: agreement to 1e-10 standard deviations.
+    np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-10)
+    assert np.isnan(fast[-1]) and np.all(np.isfinite(fast[:-1])) and np.any(fast[:-1] > 3.0)
