@@ -91,13 +91,7 @@ def trim(xy, c4, flat, bounds, limit, m2, max_end_trim, floor, zero_residual):
         # np.add.reduceat adds the rows in order, from the group's first.
         for q in range(a, b + 1):
             p = flat[q]
-            qx, qy = xy[p, 0] - x0, xy[p, 1] - y0
-            sums[0] += 1.0
-            sums[1] += qx
-            sums[2] += qy
-            sums[3] += qx * qx
-            sums[4] += qx * qy
-            sums[5] += qy * qy
+            _add_moments(sums, xy[p, 0] - x0, xy[p, 1] - y0)
             sums[6] += c4[p, 0]
             sums[7] += c4[p, 1] + c4[p, 2]
             sums[8] += c4[p, 3]
@@ -515,23 +509,11 @@ def two_line_break(xy, pos):
     tail = np.zeros((n, 6))
     acc = np.zeros(6)
     for q in range(n):
-        x, y = xy[pos[q], 0] - x0, xy[pos[q], 1] - y0
-        acc[0] += 1.0
-        acc[1] += x
-        acc[2] += y
-        acc[3] += x * x
-        acc[4] += x * y
-        acc[5] += y * y
+        _add_moments(acc, xy[pos[q], 0] - x0, xy[pos[q], 1] - y0)
         head[q] = acc
     acc[:] = 0.0
     for q in range(n - 1, -1, -1):
-        x, y = xy[pos[q], 0] - x0, xy[pos[q], 1] - y0
-        acc[0] += 1.0
-        acc[1] += x
-        acc[2] += y
-        acc[3] += x * x
-        acc[4] += x * y
-        acc[5] += y * y
+        _add_moments(acc, xy[pos[q], 0] - x0, xy[pos[q], 1] - y0)
         tail[q] = acc
     best, best_cost = 2, np.inf
     for k in range(2, n - 1):  # pieces [:k] and [k:], each of at least 2 points
@@ -541,6 +523,17 @@ def two_line_break(xy, pos):
         if cost < best_cost:
             best, best_cost = k, cost
     return best
+
+
+@njit
+def _add_moments(acc, x, y):
+    # One point's row (1, x, y, xx, xy, yy) added to the running sums.
+    acc[0] += 1.0
+    acc[1] += x
+    acc[2] += y
+    acc[3] += x * x
+    acc[4] += x * y
+    acc[5] += y * y
 
 
 @njit
@@ -596,22 +589,30 @@ def split_rounds(xy, c4, beams, flat, bounds, min_points, table, m2, zero_residu
     n_dropped = 0
     made = np.empty((flat.size, 2), dtype=np.intp)
     n_made = 0
-    # The failing groups of a round, laid end to end.
-    fail = np.empty(flat.size, dtype=np.intp)
-    fail_b = np.zeros(G + 1, dtype=np.intp)
-    n_fail = 0
-    for g in range(G):
-        a, b = bounds[g], bounds[g + 1]
-        if ratio[g] > 1.0:
-            fail[fail_b[n_fail]:fail_b[n_fail] + b - a] = flat[a:b]
-            fail_b[n_fail + 1] = fail_b[n_fail] + b - a
-            n_fail += 1
-        else:
-            buf[used:used + b - a] = flat[a:b]
-            starts[n_out], stops[n_out], out_T[n_out] = used, used + b - a, T[g]
+    # Each round: the groups that pass are kept, the failing ones cut; the
+    # first round's groups are the input, the later ones' the pieces.
+    r_flat, r_bounds, r_T, r_ratio = flat, bounds, T, ratio
+    first_round = True
+    while True:
+        fail = np.empty(r_flat.size, dtype=np.intp)
+        fail_b = np.zeros(r_bounds.size, dtype=np.intp)
+        n_fail = 0
+        for g in range(r_bounds.size - 1):
+            a, b = r_bounds[g], r_bounds[g + 1]
+            if r_ratio[g] > 1.0:
+                fail[fail_b[n_fail]:fail_b[n_fail] + b - a] = r_flat[a:b]
+                fail_b[n_fail + 1] = fail_b[n_fail] + b - a
+                n_fail += 1
+                continue
+            buf[used:used + b - a] = r_flat[a:b]
+            starts[n_out], stops[n_out], out_T[n_out] = used, used + b - a, r_T[g]
             used += b - a
             n_out += 1
-    while n_fail:
+            if not first_round:
+                made[n_made, 0], made[n_made, 1] = r_flat[a], r_flat[b - 1]
+                n_made += 1
+        if n_fail == 0:
+            break
         pieces = np.empty(fail_b[n_fail], dtype=np.intp)
         piece_b = np.zeros(2 * n_fail + 1, dtype=np.intp)
         n_pieces = 0
@@ -635,26 +636,10 @@ def split_rounds(xy, c4, beams, flat, bounds, min_points, table, m2, zero_residu
                     n_dropped += hi - lo
         if n_pieces == 0:
             break
-        p_flat = pieces[:piece_b[n_pieces]]
-        p_bounds = piece_b[:n_pieces + 1]
-        p_T = residual_sums(xy, c4, p_flat, p_bounds, m2, zero_residual, eps)
-        again = _ratios(p_T, p_bounds, table)
-        fail = np.empty(p_flat.size, dtype=np.intp)
-        fail_b = np.zeros(n_pieces + 1, dtype=np.intp)
-        n_fail = 0
-        for g in range(n_pieces):
-            a, b = p_bounds[g], p_bounds[g + 1]
-            if again[g] > 1.0:
-                fail[fail_b[n_fail]:fail_b[n_fail] + b - a] = p_flat[a:b]
-                fail_b[n_fail + 1] = fail_b[n_fail] + b - a
-                n_fail += 1
-            else:
-                buf[used:used + b - a] = p_flat[a:b]
-                starts[n_out], stops[n_out], out_T[n_out] = used, used + b - a, p_T[g]
-                used += b - a
-                n_out += 1
-                made[n_made, 0], made[n_made, 1] = p_flat[a], p_flat[b - 1]
-                n_made += 1
+        r_flat, r_bounds = pieces[:piece_b[n_pieces]], piece_b[:n_pieces + 1]
+        r_T = residual_sums(xy, c4, r_flat, r_bounds, m2, zero_residual, eps)
+        r_ratio = _ratios(r_T, r_bounds, table)
+        first_round = False
     # Sorted by (first beam, last beam), stably, as list.sort sorts them.
     key = np.empty(n_out, dtype=np.int64)
     span = np.int64(beams.max()) + 1 if beams.size else np.int64(1)

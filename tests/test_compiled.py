@@ -100,13 +100,17 @@ def _foreign_end_groups(rng, n_groups):
     return points, groups
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_compiled_trim_ends_equals_the_numpy_loop(seed, monkeypatch):
-    rng = np.random.default_rng(seed)
-    points, groups = _foreign_end_groups(rng, 40)
+def _foreign_end_scene(seed):
+    """:func:`_foreign_end_groups` of 40 groups as sorted beam indices, the empty ones left out."""
+    points, groups = _foreign_end_groups(np.random.default_rng(seed), 40)
     # ScanPoints sorts by bearing; the groups name beam indices of that order.
     groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
-    groups = [g for g in groups if g.size]
+    return points, [g for g in groups if g.size]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_trim_ends_equals_the_numpy_loop(seed, monkeypatch):
+    points, groups = _foreign_end_scene(seed)
     for criteria, keep in ((SegmentCriteria(), None), (SegmentCriteria(max_end_trim=2), 4),
                            (SegmentCriteria(min_points=8, max_end_trim=10), None)):
         fast = trim_ends(points, groups, criteria, keep=keep)
@@ -367,10 +371,7 @@ def test_compiled_trim_lines_equal_the_numpy_path(seed, monkeypatch):
     from probseg.gating import MahalanobisGate
     from probseg.postprocess import _trim_lines
 
-    rng = np.random.default_rng(seed)
-    points, groups = _foreign_end_groups(rng, 40)
-    groups = [np.sort(points.indices[np.isin(points.indices, g)]) for g in groups]
-    groups = [g for g in groups if g.size]
+    points, groups = _foreign_end_scene(seed)
     # Two neighbouring groups as one: a bent group whose ends the test may take but the check gives back.
     groups += [np.union1d(a, b) for a, b in zip(groups[:-1:2], groups[1::2])]
     reverted = 0
