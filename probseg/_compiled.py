@@ -3,7 +3,8 @@
 Some steps of a segmenter are loops of many small, data-dependent steps (an
 interval stack, a shrinking vertex list, a revote loop), where each numpy call
 costs more than its arithmetic. Those loops have numba kernels next to the
-numpy code they mirror (``segmenters/_*_compiled.py``); this module loads
+numpy code they mirror (``segmenters/_*_compiled.py``,
+``_postprocess_compiled.py``, ``_preprocess_compiled.py``); this module loads
 them.
 
 A kernel module (and numba) is imported on first use, and numba compiles
@@ -55,13 +56,14 @@ _MODULES = {
     "ransac": "probseg.segmenters._ransac_compiled",
     "em": "probseg.segmenters._em_compiled",
     "postprocess": "probseg._postprocess_compiled",
+    "preprocess": "probseg._preprocess_compiled",
 }
 
 _forced_off = False
 
 
 def kernels(name: str) -> dict[str, Callable[..., Any]] | None:
-    """The kernels of one module (``"split_merge"``, ``"hough"``, ``"ransac"``, ``"em"``, ``"postprocess"``).
+    """The kernels of one module: a key of ``_MODULES`` (``"split_merge"``, ``"preprocess"`` ...).
 
     None when they are switched off (:data:`ENV_SWITCH`, :func:`numpy_paths`)
     or numba cannot be imported; the caller then runs its numpy path.

@@ -16,11 +16,13 @@ feed :meth:`probseg.gaussian.ScanPoints.from_scan` or the next filter.
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _compiled
 from .errors import ConfigError, InvalidInputError, ProbsegWarning
 from .gating import EuclideanGate, Gate
 from .gaussian import ScanPoints
@@ -401,20 +403,28 @@ def _every_other_in_runs(mask: np.ndarray) -> np.ndarray:
 
 def _outlier_rounds(
     points: ScanPoints, gate: Gate, max_incidence_deg: float, max_rounds: int
-) -> tuple[np.ndarray, int]:
-    """Positions (into ``points``) that survive the outlier filter, and the rounds it took.
+) -> tuple[np.ndarray, int, bool]:
+    """Positions (into ``points``) that survive the outlier filter, the rounds it took, and whether it converged.
 
     The neighbour decisions of the alive points are kept from round to round:
     a pair of neighbours that both survive a round keeps its decision, and
     only the pairs that a removal creates (the points on either side of a
     removed one) are looked up or tested again (:class:`_PairTests`). The
     last round (nothing isolated) costs no gate call at all.
+
+    For the two built-in gates all rounds run in one compiled kernel
+    (:func:`_compiled_rounds`) with the same decisions; what follows it is
+    the numpy path, for any other gate and for the values the kernel
+    leaves to numpy.
     """
     n = len(points)
     alive = np.arange(n)
     if n < 2:
         # No neighbour at all: "far from every neighbour" holds vacuously.
         return ((alive[:0], 1, True) if n else (alive, 0, True))
+    compiled = _compiled_rounds(points, gate, max_incidence_deg, max_rounds)
+    if compiled is not None:
+        return compiled
     tests = _PairTests(points, gate, max_incidence_deg)
     near_next = tests.table[: n - 1]
     near_prev = tests.table[tests.base[1] : tests.base[1] + n - 1]
@@ -459,6 +469,42 @@ def _outlier_rounds(
     return alive, rounds, converged
 
 
+def _compiled_rounds(
+    points: ScanPoints, gate: Gate, max_incidence_deg: float, max_rounds: int
+) -> tuple[np.ndarray, int, bool] | None:
+    """:func:`_outlier_rounds` by its compiled kernel, or None to take the numpy path.
+
+    None for a gate other than the two built-in ones, when the kernels are
+    off, for arrays that are not the float64 ones :class:`ScanPoints` builds,
+    and when the kernel meets a value it cannot judge (the numpy path then
+    raises the error that names it, or judges it by its checked path).
+    """
+    kernels = _compiled.kernels("preprocess")
+    if kernels is None:
+        return None
+    params = _compiled.gate_parameters(gate, dof=2)
+    if params is None:
+        return None
+    n = len(points)
+    xy, polar, cov = points.xy, points.polar, points.cov
+    # The kernel indexes without bounds checks: only arrays of the expected
+    # shapes go there (a ScanPoints built by hand may hold anything).
+    if not (xy.shape == (n, 2) and polar.shape == (n, 2) and cov.shape == (n, 2, 2)
+            and xy.dtype == polar.dtype == cov.dtype == np.float64):
+        return None
+    try:
+        # Each round removes a point, so more than n + 1 rounds never run;
+        # and for a whole count of rounds, rounds < x is rounds < ceil(x).
+        allowed = math.ceil(min(max_rounds, n + 1))
+    except (TypeError, ValueError):  # NaN or not a number: numpy's comparison decides
+        return None
+    status, alive, rounds, converged = kernels["outlier_rounds"](
+        xy, polar, cov, *params, float(_cos_deg(max_incidence_deg)), allowed, _FEW_ISOLATED)
+    if status != _compiled.OK:
+        return None
+    return alive, int(rounds), bool(converged)
+
+
 #: Up to this many isolated points after the first test, the rounds run over
 #: the isolated points alone (:func:`_sparse_rounds`) instead of over arrays
 #: of all points: a typical indoor scan has a handful.
@@ -468,7 +514,7 @@ _FEW_ISOLATED = 64
 def _sparse_rounds(
     tests: _PairTests, near_next: np.ndarray, near_prev: np.ndarray, isolated: np.ndarray, n: int,
     max_rounds: int,
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, int, bool]:
     """The rounds of :func:`_outlier_rounds`, walking only the isolated points.
 
     Same decisions, same order: the alive points are a doubly linked list,
