@@ -30,7 +30,7 @@ def _numpy_only(monkeypatch):
 
 
 def test_kernels_load():
-    for name in ("split_merge", "hough", "ransac", "em", "postprocess"):
+    for name in ("split_merge", "hough", "ransac", "em", "postprocess", "preprocess"):
         assert _compiled.kernels(name) is not None, f"{name}: numba is a dependency; the kernels must load"
 
 

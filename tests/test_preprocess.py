@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from probseg.errors import ConfigError
 from probseg.gating import EuclideanGate, MahalanobisGate
@@ -16,7 +18,7 @@ from probseg.preprocess import (
     range_filter,
     spacing_excess,
 )
-from probseg.scan import SICK_LMS200, Scan
+from probseg.scan import HOKUYO_UTM30LX, SICK_LMS200, Scan
 
 STEP = np.deg2rad(0.5)
 ANGLES = -np.pi / 2 + STEP * np.arange(361)
@@ -201,3 +203,267 @@ def test_outlier_filter_says_when_it_stops_at_max_rounds():
     full = outlier_filter(points)
     assert not capped.converged and full.converged
     assert full.rounds > 1 and len(full.indices) < len(capped.indices)
+
+
+# -- the compiled rounds (probseg._preprocess_compiled) equal the numpy path --
+
+KERNEL_GATES = [
+    None,
+    EuclideanGate(threshold=0.05),
+    EuclideanGate(threshold=0.02, per_metre=0.03),
+    EuclideanGate(per_metre=0.01),
+    MahalanobisGate(),
+    MahalanobisGate(alpha=0.05, model_sigma=0.01),
+    MahalanobisGate(alpha=0.2, model_sigma=0.002),
+    MahalanobisGate(alpha=1e-6),
+]
+
+
+def _both_paths(points, gate=None, **kw):
+    """The outlier filter with the kernels and on the numpy paths; any warning is ignored."""
+    import warnings
+
+    from probseg import _compiled
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = outlier_filter(points, gate, **kw)
+        with _compiled.numpy_paths():
+            want = outlier_filter(points, gate, **kw)
+    return got, want
+
+
+def _assert_same_filter(got, want, label=""):
+    np.testing.assert_array_equal(got.indices, want.indices, err_msg=label)
+    assert got.indices.dtype == want.indices.dtype, label
+    assert got.rounds == want.rounds, label
+    assert got.converged == want.converged, label
+    assert got.removed == want.removed, label
+    assert got.removed_indices.keys() == want.removed_indices.keys(), label
+    for reason, idx in want.removed_indices.items():
+        np.testing.assert_array_equal(got.removed_indices[reason], idx, err_msg=label)
+
+
+def _kernel_judges(points, gate, max_incidence_deg=80.0, max_rounds=64):
+    """Whether the kernel decided (rather than handing the points to numpy)."""
+    from probseg.preprocess import DEFAULT_OUTLIER_GATE, _compiled_rounds
+
+    gate = DEFAULT_OUTLIER_GATE if gate is None else gate
+    return _compiled_rounds(points, gate, max_incidence_deg, max_rounds) is not None
+
+
+def _cluttered(rng, n, clutter, sensor=SICK_LMS200):
+    """Walls at a few ranges, a fraction ``clutter`` of beams replaced by random ranges."""
+    angles = -np.pi / 2 + min(STEP, 1.5 * np.pi / n) * np.arange(n)
+    r = np.repeat(rng.uniform(1.0, 6.0, n // 20 + 1), 20)[:n] + rng.normal(0.0, 0.005, n)
+    hit = rng.random(n) < clutter
+    r[hit] = rng.uniform(0.3, 7.5, int(hit.sum()))
+    return ScanPoints.from_scan(Scan.from_ranges(r, angles, range_max=8.191, sensor=sensor))
+
+
+@pytest.mark.parametrize("gate", KERNEL_GATES, ids=repr)
+@pytest.mark.parametrize("clutter", [0.0, 0.05, 0.3, 0.9])
+def test_compiled_outlier_rounds_equal_numpy_on_cluttered_scans(rng, gate, clutter):
+    # Up to 64 isolated points numpy walks them alone, beyond it runs over
+    # arrays of all points: high clutter takes the second path.
+    for _ in range(3):
+        points = _cluttered(rng, int(rng.integers(2, 900)), clutter)
+        assert _kernel_judges(points, gate)
+        for max_rounds in (1, 2, 3, 64):
+            for incidence in (0.0, 80.0):
+                got, want = _both_paths(points, gate, max_rounds=max_rounds, max_incidence_deg=incidence)
+                _assert_same_filter(got, want, f"n={len(points)} max_rounds={max_rounds} incidence={incidence}")
+
+
+@pytest.fixture(scope="module")
+def log_points(carmen_dir):
+    """25 scans of every recorded log, as points: (label, points)."""
+    from probseg.evaluate.datasets import load_frames
+
+    logs = sorted(carmen_dir.glob("*.log.gz"))
+    if not logs:
+        pytest.skip(f"no *.log.gz in {carmen_dir}")
+    return [(f"{log.name} scan {k}", ScanPoints.from_scan(frame.scan))
+            for log in logs for k, frame in enumerate(load_frames(log, 25))]
+
+
+@pytest.mark.parametrize("gate", [None, EuclideanGate(threshold=0.05), MahalanobisGate(),
+                                  MahalanobisGate(model_sigma=0.01)], ids=repr)
+def test_compiled_outlier_rounds_equal_numpy_on_recorded_logs(log_points, gate):
+    for label, points in log_points:
+        for max_rounds in (1, 64):
+            got, want = _both_paths(points, gate, max_rounds=max_rounds)
+            _assert_same_filter(got, want, f"{label} max_rounds={max_rounds}")
+
+
+@st.composite
+def _random_points(draw):
+    """Walls over runs of beams with spikes, gaps and repeated ranges, from either sensor."""
+    n = draw(st.integers(0, 400))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    step = draw(st.sampled_from([STEP, np.deg2rad(0.25)]))
+    phi = -np.pi / 2 + step * np.arange(n)
+    r = np.full(n, 7.0)
+    cuts = np.sort(rng.integers(0, n + 1, draw(st.integers(0, 6))))
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, n]):
+        rho, theta = draw(st.floats(0.3, 6.0)), draw(st.floats(-1.2, 1.2))
+        r[lo:hi] = np.clip(rho / np.maximum(np.cos(phi[lo:hi] - theta), 0.05), 0.05, 8.0)
+    r = r + rng.normal(0.0, draw(st.sampled_from([0.0, 0.003, 0.03])), n)
+    spikes = rng.random(n) < draw(st.sampled_from([0.0, 0.02, 0.2, 0.7]))
+    r[spikes] = rng.uniform(0.1, 8.0, int(spikes.sum()))
+    if draw(st.booleans()):
+        r = np.round(r, 1)  # repeated ranges: exact ties of the distances
+    r[rng.random(n) < draw(st.sampled_from([0.0, 0.1]))] = np.nan  # invalid beams: neighbours across a gap
+    sensor = draw(st.sampled_from([SICK_LMS200, HOKUYO_UTM30LX]))
+    return ScanPoints.from_scan(Scan.from_ranges(r, phi, range_max=8.191, sensor=sensor))
+
+
+@st.composite
+def _kernel_gates(draw):
+    if draw(st.booleans()):
+        return EuclideanGate(threshold=draw(st.sampled_from([0.0, 0.01, 0.05, 0.2])),
+                             per_metre=draw(st.sampled_from([0.01, 0.06])))
+    return MahalanobisGate(alpha=draw(st.sampled_from([1e-6, 0.01, 0.05, 0.5])),
+                           model_sigma=draw(st.sampled_from([0.0, 0.002, 0.02])))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(points=_random_points(), gate=_kernel_gates(), max_rounds=st.sampled_from([1, 2, 3, 64]),
+       incidence=st.sampled_from([0.0, 60.0, 80.0, 89.0]))
+def test_compiled_outlier_rounds_equal_numpy_on_random_scans(points, gate, max_rounds, incidence):
+    got, want = _both_paths(points, gate, max_rounds=max_rounds, max_incidence_deg=incidence)
+    _assert_same_filter(got, want)
+
+
+@pytest.mark.parametrize("world", ["corridor", "office", "hokuyo:corridor", "rangenoise:laboratory"])
+def test_compiled_outlier_rounds_equal_numpy_on_simulated_scans(world):
+    from probseg.evaluate.datasets import load_frames
+
+    for frame in load_frames(world, 6, seed=3):
+        points = ScanPoints.from_scan(frame.scan)
+        for gate in KERNEL_GATES:
+            got, want = _both_paths(points, gate)
+            _assert_same_filter(got, want, f"{world} {gate!r}")
+
+
+def test_compiled_outlier_rounds_equal_numpy_when_max_rounds_ends_the_work(rng):
+    # The last allowed round removes the last isolated point: numpy's two
+    # walks report converged differently there (see _preprocess_compiled), and
+    # the kernel reports what numpy does.
+    seen = set()
+    for clutter in (0.02, 0.05, 0.6, 0.8):
+        for _ in range(4):
+            points = _cluttered(rng, 361, clutter)
+            full = outlier_filter(points)
+            if full.rounds == 0:
+                continue
+            got, want = _both_paths(points, max_rounds=full.rounds)
+            _assert_same_filter(got, want, f"clutter {clutter}")
+            seen.add(want.converged)
+    assert seen == {True, False}
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
+def test_compiled_outlier_rounds_equal_numpy_on_tiny_sets(n):
+    for r in ([1.0, 1.01, 1.02, 1.03], [1.0, 3.0, 1.02, 5.0], [1.0, 3.0, 5.0, 7.0], [2.0, 2.0, 4.0, 4.0]):
+        points = points_of(np.array(r[:n]), STEP * np.arange(n))
+        for gate in KERNEL_GATES:
+            got, want = _both_paths(points, gate)
+            _assert_same_filter(got, want, f"{r[:n]} {gate!r}")
+            got, want = _both_paths(points, gate, max_rounds=1)
+            _assert_same_filter(got, want, f"{r[:n]} {gate!r} max_rounds=1")
+
+
+def test_compiled_outlier_rounds_equal_numpy_when_every_point_is_isolated():
+    # Ranges that differ pairwise by >= 15 %: every point goes, in several rounds.
+    for n in (5, 16, 70, 300):
+        order = (np.arange(n) * 7) % n
+        r = 1.15 ** (order % 30)
+        points = points_of(r, STEP * np.arange(n))
+        for gate in (None, EuclideanGate(threshold=0.01), MahalanobisGate(alpha=0.5)):
+            for max_rounds in (1, 2, 64):
+                got, want = _both_paths(points, gate, max_rounds=max_rounds)
+                _assert_same_filter(got, want, f"n={n} {gate!r} max_rounds={max_rounds}")
+
+
+def test_compiled_outlier_rounds_equal_numpy_on_coincident_points():
+    # Repeated readings at one bearing: zero differences; with a bearing noise
+    # of zero their summed covariance is singular, which the kernel leaves to
+    # numpy's checked path (distance 0 for an exact match, inf otherwise).
+    from probseg.scan import SensorModel
+
+    r = np.array([2.0, 2.0, 2.0, 3.0, 3.0, 2.0, 2.0, 5.0])
+    a = np.array([0.0, 0.0, 0.0, 0.01, 0.01, 0.02, 0.02, 0.03])
+    for sensor in (SICK_LMS200, SensorModel(sigma_range=0.01, sigma_bearing=0.0)):
+        points = ScanPoints.from_polar(r, a, sensor.polar_covariances(r))
+        for gate in KERNEL_GATES:
+            got, want = _both_paths(points, gate)
+            _assert_same_filter(got, want, f"{sensor.sigma_bearing} {gate!r}")
+    singular = ScanPoints.from_polar(r, a, SensorModel(sigma_range=0.01, sigma_bearing=0.0).polar_covariances(r))
+    assert not _kernel_judges(singular, MahalanobisGate())
+    assert _kernel_judges(singular, EuclideanGate(threshold=0.05))
+
+
+def test_compiled_outlier_filter_raises_what_numpy_raises():
+    from probseg import _compiled
+    from probseg.errors import CovarianceError, NonFiniteError
+
+    good = points_of(wall_ranges())
+    cov = good.cov.copy()
+    cov[100, 0, 0] = np.nan
+    bad_cov = ScanPoints(good.xy, cov, good.polar, good.polar_cov, good.indices)
+    xy = good.xy.copy()
+    xy[200] = np.nan
+    bad_xy = ScanPoints(xy, good.cov, good.polar, good.polar_cov, good.indices)
+    cov = good.cov.copy()
+    cov[50, 0, 1] += 1e-3  # not symmetric
+    asymmetric = ScanPoints(good.xy, cov, good.polar, good.polar_cov, good.indices)
+    cases = [(bad_cov, MahalanobisGate(), CovarianceError), (bad_xy, None, NonFiniteError),
+             (bad_xy, MahalanobisGate(model_sigma=0.01), NonFiniteError), (asymmetric, MahalanobisGate(), CovarianceError)]
+    for points, gate, error in cases:
+        with pytest.raises(error) as numpy_error, _compiled.numpy_paths():
+            outlier_filter(points, gate)
+        with pytest.raises(error) as kernel_error:
+            outlier_filter(points, gate)
+        assert str(kernel_error.value) == str(numpy_error.value)
+    # A Euclidean gate never reads the covariances.
+    got, want = _both_paths(bad_cov)
+    _assert_same_filter(got, want)
+    assert _kernel_judges(bad_cov, None)
+
+
+def test_custom_gates_and_odd_arguments_take_the_numpy_path(rng):
+    from probseg.gating import EuclideanGate as Base
+
+    class Halved(Base):
+        """A subclass: the kernel does not know its test."""
+
+        def accept(self, residual, variance=None, dof=1, ranges=None):
+            return super().accept(2.0 * np.asarray(residual), variance, dof, ranges)
+
+    points = _cluttered(rng, 361, 0.2)
+    gate = Halved(threshold=0.05)
+    assert not _kernel_judges(points, gate)
+    got, want = _both_paths(points, gate)
+    _assert_same_filter(got, want)
+    assert got.n_removed > outlier_filter(points, EuclideanGate(threshold=0.05)).n_removed
+    # A fractional or huge max_rounds: the same comparison rounds < max_rounds.
+    for max_rounds in (1.5, 2.5, 10**30, float("inf")):
+        got, want = _both_paths(points, max_rounds=max_rounds)
+        _assert_same_filter(got, want, f"max_rounds={max_rounds}")
+
+
+@pytest.mark.parametrize("gate", KERNEL_GATES[::2], ids=repr)
+def test_compiled_preprocess_equals_numpy(gate):
+    from probseg import _compiled
+
+    r = wall_ranges()
+    r[[40, 41, 180, 300]] = [0.8, 6.5, 1.2, np.nan]
+    scan = Scan.from_ranges(r, ANGLES, range_max=8.191, sensor=SICK_LMS200)
+    got = preprocess(scan, range_max=6.0, gate=gate)
+    with _compiled.numpy_paths():
+        want = preprocess(scan, range_max=6.0, gate=gate)
+    np.testing.assert_array_equal(got.points.indices, want.points.indices)
+    np.testing.assert_array_equal(got.points.xy, want.points.xy)
+    np.testing.assert_array_equal(got.points.cov, want.points.cov)
+    assert got.removed == want.removed and got.outlier_rounds == want.outlier_rounds
