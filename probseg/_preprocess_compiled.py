@@ -94,7 +94,7 @@ def pair_test(xy, polar, cov, j, o, kind, threshold, per_metre, m2, limit, cos_i
 def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_incidence, max_rounds,
                    few_isolated):
     # preprocess._outlier_rounds for n >= 2 points. Returns (status, alive
-    # positions, rounds, converged). The state is that of its array path:
+    # positions, removed positions, rounds, converged). The state is that of its array path:
     # the alive positions, and for each pair of alive neighbours k, k+1 the
     # decision with k judged (nxt[k]) and with k+1 judged (prv[k]).
     #
@@ -113,26 +113,26 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
     for k in range(n - 1):
         v = pair_test(xy, polar, cov, k, k + 1, kind, threshold, per_metre, m2, limit, cos_incidence)
         if v == CANNOT_JUDGE:
-            return UNJUDGED, no_alive, 0, False
+            return UNJUDGED, no_alive, no_alive, 0, False
         table[3, k] = v == NEAR
         if symmetric:
             table[1, k] = v == NEAR
         else:
             v = pair_test(xy, polar, cov, k + 1, k, kind, threshold, per_metre, m2, limit, cos_incidence)
             if v == CANNOT_JUDGE:
-                return UNJUDGED, no_alive, 0, False
+                return UNJUDGED, no_alive, no_alive, 0, False
             table[1, k] = v == NEAR
     for k in range(n - 2):
         v = pair_test(xy, polar, cov, k, k + 2, kind, threshold, per_metre, m2, limit, cos_incidence)
         if v == CANNOT_JUDGE:
-            return UNJUDGED, no_alive, 0, False
+            return UNJUDGED, no_alive, no_alive, 0, False
         table[4, k] = v == NEAR
         if symmetric:
             table[0, k] = v == NEAR
         else:
             v = pair_test(xy, polar, cov, k + 2, k, kind, threshold, per_metre, m2, limit, cos_incidence)
             if v == CANNOT_JUDGE:
-                return UNJUDGED, no_alive, 0, False
+                return UNJUDGED, no_alive, no_alive, 0, False
             table[0, k] = v == NEAR
 
     alive = np.arange(n)
@@ -147,7 +147,7 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
         iso[k] = (k == m - 1 or not nxt[k]) and (k == 0 or not prv[k - 1])
         n_iso += iso[k]
     if n_iso == 0:
-        return OK, alive, 0, True
+        return OK, alive, no_alive, 0, True
     # numpy walks few isolated points (_sparse_rounds) or all of them; the two
     # differ only in the converged flag when max_rounds is reached: the sparse
     # walk reports whether anything is still isolated, the array path False.
@@ -190,7 +190,7 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
                     else:
                         v = pair_test(xy, polar, cov, j, o, kind, threshold, per_metre, m2, limit, cos_incidence)
                         if v == CANNOT_JUDGE:
-                            return UNJUDGED, no_alive, 0, False
+                            return UNJUDGED, no_alive, no_alive, 0, False
                     if v == NEAR:
                         rescued[at] = True
         any_candidate = False
@@ -229,7 +229,7 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
                     else:
                         v = pair_test(xy, polar, cov, j, o, kind, threshold, per_metre, m2, limit, cos_incidence)
                         if v == CANNOT_JUDGE:
-                            return UNJUDGED, no_alive, 0, False
+                            return UNJUDGED, no_alive, no_alive, 0, False
                     if side == 0:
                         nxt[w - 1] = v == NEAR
                         prv[w - 1] = v == NEAR
@@ -250,7 +250,18 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
                 still = True
                 break
         converged = not still
-    return OK, alive[:m].copy(), rounds, converged
+    # The removed positions too: the caller's FilterResult names them, and
+    # numpy would take a mask and three passes for them.
+    kept = np.zeros(n, dtype=np.bool_)
+    for k in range(m):
+        kept[alive[k]] = True
+    removed = np.empty(n - m, dtype=np.intp)
+    w = 0
+    for p in range(n):
+        if not kept[p]:
+            removed[w] = p
+            w += 1
+    return OK, alive[:m].copy(), removed, rounds, converged
 
 
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.

@@ -345,12 +345,13 @@ def _segment(
     # The range filter's positions are valid beams in order: no need to check them again.
     points = ScanPoints._of_valid_beams(scan, positions)
     if filter_outliers and len(points) > 0:
-        kept = pre.outlier_filter(points, gate=gate)
+        # outlier_filter with its defaults, which need no checks; its
+        # surviving positions spare a search for the surviving beam indices.
+        kept, alive = pre._outlier_filter(points, gate)
         diagnostics["outlier_filter"] = {"removed": kept.removed, "removed_indices": kept.removed_indices,
                                          "rounds": kept.rounds, "converged": kept.converged}
-        if len(kept.indices) != len(points):
-            # The survivors are a sorted subset of the points' beam indices.
-            points = points.take(np.searchsorted(points.indices, kept.indices))
+        if alive.size != len(points):
+            points = points.take(alive)
     else:
         diagnostics["outlier_filter"] = {"skipped": "off" if not filter_outliers else "no points"}
     t1 = time.perf_counter()

@@ -412,19 +412,16 @@ def _outlier_rounds(
     removed one) are looked up or tested again (:class:`_PairTests`). The
     last round (nothing isolated) costs no gate call at all.
 
-    For the two built-in gates all rounds run in one compiled kernel
-    (:func:`_compiled_rounds`) with the same decisions; what follows it is
-    the numpy path, for any other gate and for the values the kernel
-    leaves to numpy.
+    This is the numpy path. For the two built-in gates
+    :func:`_outlier_filter` runs all rounds in one compiled kernel instead
+    (:func:`_compiled_rounds`), with the same decisions, and comes here for
+    any other gate and for the values the kernel leaves to numpy.
     """
     n = len(points)
     alive = np.arange(n)
     if n < 2:
         # No neighbour at all: "far from every neighbour" holds vacuously.
         return ((alive[:0], 1, True) if n else (alive, 0, True))
-    compiled = _compiled_rounds(points, gate, max_incidence_deg, max_rounds)
-    if compiled is not None:
-        return compiled
     tests = _PairTests(points, gate, max_incidence_deg)
     near_next = tests.table[: n - 1]
     near_prev = tests.table[tests.base[1] : tests.base[1] + n - 1]
@@ -471,8 +468,11 @@ def _outlier_rounds(
 
 def _compiled_rounds(
     points: ScanPoints, gate: Gate, max_incidence_deg: float, max_rounds: int
-) -> tuple[np.ndarray, int, bool] | None:
+) -> tuple[np.ndarray, int, bool, np.ndarray] | None:
     """:func:`_outlier_rounds` by its compiled kernel, or None to take the numpy path.
+
+    Returns the survivors, rounds and converged flag as :func:`_outlier_rounds`
+    does, and the removed positions, sorted.
 
     None for a gate other than the two built-in ones, when the kernels are
     off, for arrays that are not the float64 ones :class:`ScanPoints` builds,
@@ -498,11 +498,11 @@ def _compiled_rounds(
         allowed = math.ceil(min(max_rounds, n + 1))
     except (TypeError, ValueError):  # NaN or not a number: numpy's comparison decides
         return None
-    status, alive, rounds, converged = kernels["outlier_rounds"](
+    status, alive, removed, rounds, converged = kernels["outlier_rounds"](
         xy, polar, cov, *params, float(_cos_deg(max_incidence_deg)), allowed, _FEW_ISOLATED)
     if status != _compiled.OK:
         return None
-    return alive, int(rounds), bool(converged)
+    return alive, int(rounds), bool(converged), removed
 
 
 #: Up to this many isolated points after the first test, the rounds run over
@@ -668,17 +668,30 @@ def _outlier_filter(
 ) -> tuple[FilterResult, np.ndarray]:
     """:func:`outlier_filter` on checked arguments, and the surviving positions into ``points``."""
     gate = DEFAULT_OUTLIER_GATE if gate is None else gate
-    alive, rounds, converged = _outlier_rounds(points, gate, max_incidence_deg, max_rounds)
+    compiled = _compiled_rounds(points, gate, max_incidence_deg, max_rounds) if len(points) >= 2 else None
+    if compiled is not None:
+        alive, rounds, converged, removed = compiled
+    else:
+        alive, rounds, converged = _outlier_rounds(points, gate, max_incidence_deg, max_rounds)
+        removed = None
     if not converged:
         warnings.warn(ProbsegWarning(
             f"outlier_filter stopped after max_rounds={max_rounds} rounds; isolated points may remain"), stacklevel=3)
-    return _filter_result(points, alive, rounds, converged), alive
+    return _filter_result(points, alive, rounds, converged, removed), alive
 
 
-def _filter_result(points: ScanPoints, alive: np.ndarray, rounds: int, converged: bool = True) -> FilterResult:
-    """The :class:`FilterResult` of an outlier filter that kept the positions ``alive``."""
+def _filter_result(points: ScanPoints, alive: np.ndarray, rounds: int, converged: bool = True,
+                   removed: np.ndarray | None = None) -> FilterResult:
+    """The :class:`FilterResult` of an outlier filter that kept the positions ``alive``.
+
+    ``removed``, the other positions in order, when the caller has them.
+    """
     if alive.size == len(points):
         return FilterResult(points.indices, {}, {}, rounds=rounds, converged=converged)
+    if removed is not None:
+        removed_idx = points.indices.take(removed)
+        return FilterResult(points.indices.take(alive), {OUTLIER: int(removed_idx.size)}, {OUTLIER: removed_idx},
+                            rounds=rounds, converged=converged)
     kept = np.zeros(len(points), dtype=bool)
     kept[alive] = True
     removed_idx = points.indices[~kept]

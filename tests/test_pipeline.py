@@ -387,11 +387,12 @@ def test_one_gate_reaches_every_stage(monkeypatch):
     import probseg.preprocess as pre
 
     seen = {}
-    real_filter, real_post = pre.outlier_filter, post.postprocess
+    # The pipeline calls outlier_filter's body, _outlier_filter, for its surviving positions.
+    real_filter, real_post = pre._outlier_filter, post.postprocess
 
-    def spy_filter(points, gate=None, **kw):
+    def spy_filter(points, gate=None, *args):
         seen["outlier_filter"] = gate
-        return real_filter(points, gate=gate, **kw)
+        return real_filter(points, gate, *args)
 
     def spy_post(points, groups, criteria=None, gate=None, fit="tls"):
         seen["postprocess"] = gate
@@ -405,7 +406,7 @@ def test_one_gate_reaches_every_stage(monkeypatch):
             seen["segmenter"] = gate
             return get_segmenter("split_merge").groups(points, gate=gate, rng=rng)
 
-    monkeypatch.setattr(pre, "outlier_filter", spy_filter)
+    monkeypatch.setattr(pre, "_outlier_filter", spy_filter)
     monkeypatch.setattr(post, "postprocess", spy_post)
     gate = MahalanobisGate(alpha=0.01, model_sigma=0.02)
     result = segment(scenes("corridor")[0][0], Spy(), gate=gate)
