@@ -1,4 +1,4 @@
-"""Compiled kernel of the outlier filter (numba).
+"""Compiled kernels of preprocessing: the outlier filter and the points of a scan (numba).
 
 :func:`probseg.preprocess.outlier_filter` (§4.2) runs rounds of neighbour
 tests until no point is isolated. In numpy a round is a few dozen small
@@ -9,7 +9,13 @@ tests and the new neighbour pairs in one call, with the gate's test written
 out for one pair: the same formulas in the same order of operations as
 :func:`probseg.preprocess._near` and :class:`probseg.preprocess._PairTests`,
 so it keeps the same points after the same number of rounds.
-``tests/test_preprocess.py`` compares it with the numpy path.
+
+The points of a scan with their covariances
+(:meth:`probseg.gaussian.ScanPoints._of_valid_beams`, which every method
+runs) are some twenty array passes over a few hundred beams; the
+``diagonal_points`` kernel makes them one, from numpy's cosines, sines and
+range variances, with the same products in the same order.
+``tests/test_preprocess.py`` compares both kernels with the numpy paths.
 
 Only :class:`~probseg.gating.EuclideanGate` and
 :class:`~probseg.gating.MahalanobisGate` have a kernel; any other gate takes
@@ -264,5 +270,34 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
     return OK, alive[:m].copy(), removed, rounds, converged
 
 
+@njit
+def diagonal_points(r, a, c, s, var_r, var_phi):
+    # gaussian.ScanPoints._of_valid_beams after the cosines, sines and range
+    # variances (numpy computes those, so that they are its numbers): polar
+    # covariances diag(var_r, var_phi), the means, and the Cartesian
+    # covariances of gaussian._cartesian_of_diagonal, same products in the
+    # same order.
+    n = r.size
+    xy = np.empty((n, 2))
+    cov = np.empty((n, 2, 2))
+    polar = np.empty((n, 2))
+    pc = np.zeros((n, 2, 2))
+    for k in range(n):
+        ck, sk, rk, vr = c[k], s[k], r[k], var_r[k]
+        rs, rc = rk * sk, rk * ck
+        xy[k, 0] = rc
+        xy[k, 1] = rs
+        ac, as_ = vr * ck, vr * sk
+        bs, bc = var_phi * rs, var_phi * rc
+        cov[k, 0, 0] = ac * ck + bs * rs
+        cov[k, 1, 1] = as_ * sk + bc * rc
+        cov[k, 0, 1] = cov[k, 1, 0] = ac * sk - bs * rc
+        polar[k, 0] = rk
+        polar[k, 1] = a[k]
+        pc[k, 0, 0] = vr
+        pc[k, 1, 1] = var_phi
+    return xy, cov, polar, pc
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"outlier_rounds": outlier_rounds}
+KERNELS = {"outlier_rounds": outlier_rounds, "diagonal_points": diagonal_points}

@@ -137,6 +137,15 @@ def _cartesian_of_diagonal(
     return xy, cov
 
 
+def _points_kernel() -> Callable[..., Any] | None:
+    """The compiled :meth:`ScanPoints._of_valid_beams`, or None for the numpy path."""
+    # Imported here: probseg._compiled imports the gates, which import this module.
+    from . import _compiled
+
+    kernels = _compiled.kernels("preprocess")
+    return None if kernels is None else kernels["diagonal_points"]
+
+
 @dataclass(frozen=True, eq=False)
 class ScanPoints:
     """Valid points of a scan as Gaussians, in beam order.
@@ -216,6 +225,13 @@ class ScanPoints:
         sensor = scan.sensor
         var_r = sensor.range_sigma(r) ** 2
         var_phi = sensor.sigma_bearing**2
+        kernel = _points_kernel()
+        if (kernel is not None and isinstance(var_r, np.ndarray) and var_r.shape == r.shape
+                and r.dtype == a.dtype == var_r.dtype == np.float64):
+            # Some twenty array passes in one: the kernel takes numpy's
+            # cosines, sines and variances, so the numbers are the same.
+            xy, cov, polar, pc = kernel(r, a, np.cos(a), np.sin(a), var_r, float(var_phi))
+            return cls(xy=xy, cov=cov, polar=polar, polar_cov=pc, indices=scan.indices.take(keep))
         pc = np.zeros(r.shape + (2, 2))
         pc[:, 0, 0] = var_r
         pc[:, 1, 1] = var_phi

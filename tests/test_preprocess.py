@@ -276,15 +276,20 @@ def test_compiled_outlier_rounds_equal_numpy_on_cluttered_scans(rng, gate, clutt
 
 
 @pytest.fixture(scope="module")
-def log_points(carmen_dir):
-    """25 scans of every recorded log, as points: (label, points)."""
+def log_scans(carmen_dir):
+    """25 scans of every recorded log: (label, scan)."""
     from probseg.evaluate.datasets import load_frames
 
     logs = sorted(carmen_dir.glob("*.log.gz"))
     if not logs:
         pytest.skip(f"no *.log.gz in {carmen_dir}")
-    return [(f"{log.name} scan {k}", ScanPoints.from_scan(frame.scan))
-            for log in logs for k, frame in enumerate(load_frames(log, 25))]
+    return [(f"{log.name} scan {k}", frame.scan) for log in logs for k, frame in enumerate(load_frames(log, 25))]
+
+
+@pytest.fixture(scope="module")
+def log_points(log_scans):
+    """The scans of :func:`log_scans` as points: (label, points)."""
+    return [(label, ScanPoints.from_scan(scan)) for label, scan in log_scans]
 
 
 @pytest.mark.parametrize("gate", [None, EuclideanGate(threshold=0.05), MahalanobisGate(),
@@ -297,7 +302,7 @@ def test_compiled_outlier_rounds_equal_numpy_on_recorded_logs(log_points, gate):
 
 
 @st.composite
-def _random_points(draw):
+def _random_scans(draw):
     """Walls over runs of beams with spikes, gaps and repeated ranges, from either sensor."""
     n = draw(st.integers(0, 400))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
@@ -315,7 +320,11 @@ def _random_points(draw):
         r = np.round(r, 1)  # repeated ranges: exact ties of the distances
     r[rng.random(n) < draw(st.sampled_from([0.0, 0.1]))] = np.nan  # invalid beams: neighbours across a gap
     sensor = draw(st.sampled_from([SICK_LMS200, HOKUYO_UTM30LX]))
-    return ScanPoints.from_scan(Scan.from_ranges(r, phi, range_max=8.191, sensor=sensor))
+    return Scan.from_ranges(r, phi, range_max=8.191, sensor=sensor)
+
+
+def _random_points():
+    return _random_scans().map(ScanPoints.from_scan)
 
 
 @st.composite
@@ -467,3 +476,70 @@ def test_compiled_preprocess_equals_numpy(gate):
     np.testing.assert_array_equal(got.points.xy, want.points.xy)
     np.testing.assert_array_equal(got.points.cov, want.points.cov)
     assert got.removed == want.removed and got.outlier_rounds == want.outlier_rounds
+
+
+# -- the compiled points of a scan (diagonal_points) equal the numpy path ----
+
+def _assert_same_points(got, want, label=""):
+    for name in ("xy", "cov", "polar", "polar_cov", "indices"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, f"{label} {name}"
+        assert a.tobytes() == b.tobytes(), f"{label} {name}"  # bit for bit, signed zeros included
+
+
+def _points_both_ways(scan, indices=None):
+    from probseg import _compiled
+
+    got = ScanPoints.from_scan(scan, indices)
+    with _compiled.numpy_paths():
+        want = ScanPoints.from_scan(scan, indices)
+    return got, want
+
+
+def test_compiled_points_equal_numpy_on_recorded_logs(log_scans):
+    for label, scan in log_scans:
+        got, want = _points_both_ways(scan)
+        _assert_same_points(got, want, label)
+
+
+@pytest.mark.parametrize("world", ["corridor", "office", "random_polygons", "hokuyo:corridor",
+                                   "rangenoise:laboratory"])
+def test_compiled_points_equal_numpy_on_simulated_scans(world):
+    from probseg.evaluate.datasets import load_frames
+
+    for frame in load_frames(world, 4, seed=5):
+        got, want = _points_both_ways(frame.scan)
+        _assert_same_points(got, want, world)
+        some = frame.scan.indices[frame.scan.valid][::3]
+        got, want = _points_both_ways(frame.scan, some)
+        _assert_same_points(got, want, f"{world}, a subset")
+
+
+@settings(max_examples=60, deadline=None)
+@given(scan=_random_scans())
+def test_compiled_points_equal_numpy_on_random_scans(scan):
+    got, want = _points_both_ways(scan)
+    _assert_same_points(got, want)
+
+
+def test_points_of_an_empty_scan_and_of_a_sensor_with_a_scalar_sigma():
+    from dataclasses import dataclass
+
+    from probseg.scan import SensorModel
+
+    scan = Scan.from_ranges(np.full(5, np.nan), STEP * np.arange(5), sensor=SICK_LMS200)
+    got, want = _points_both_ways(scan)
+    _assert_same_points(got, want, "no valid beam")
+    assert len(got) == 0
+
+    @dataclass(frozen=True)
+    class Flat(SensorModel):
+        """A sensor model whose range sigma is one number, not one per beam."""
+
+        def range_sigma(self, ranges):
+            return 0.02
+
+    scan = Scan.from_ranges(wall_ranges(), ANGLES, range_max=8.191, sensor=Flat())
+    got, want = _points_both_ways(scan)
+    _assert_same_points(got, want, "scalar sigma")
+    assert np.all(got.polar_cov[:, 0, 0] == 0.02**2)
