@@ -1,4 +1,4 @@
-"""Compiled kernels of preprocessing: the outlier filter and the points of a scan (numba).
+"""Compiled kernels of preprocessing: outlier filter, points of a scan, range filter (numba).
 
 :func:`probseg.preprocess.outlier_filter` (§4.2) runs rounds of neighbour
 tests until no point is isolated. In numpy a round is a few dozen small
@@ -14,8 +14,11 @@ The points of a scan with their covariances
 (:meth:`probseg.gaussian.ScanPoints._of_valid_beams`, which every method
 runs) are some twenty array passes over a few hundred beams; the
 ``diagonal_points`` kernel makes them one, from numpy's cosines, sines and
-range variances, with the same products in the same order.
-``tests/test_preprocess.py`` compares both kernels with the numpy paths.
+range variances, with the same products in the same order. And the range
+filter's bookkeeping (``beam_status``: the beams per status code and their
+positions) is one pass over the beams instead of a few array passes per
+reason. ``tests/test_preprocess.py`` compares the kernels with the numpy
+paths.
 
 Only :class:`~probseg.gating.EuclideanGate` and
 :class:`~probseg.gating.MahalanobisGate` have a kernel; any other gate takes
@@ -299,5 +302,37 @@ def diagonal_points(r, a, c, s, var_r, var_phi):
     return xy, cov, polar, pc
 
 
+@njit
+def beam_status(status, n_codes):
+    # preprocess._range_filter without a tighter interval: the beams per
+    # status code, the positions of the valid ones (code 0), and the others'
+    # positions grouped by code, codes ascending and positions ascending in
+    # each. ok is False for a code outside 0 .. n_codes - 1 (numpy names it).
+    n = status.size
+    counts = np.zeros(n_codes, dtype=np.intp)
+    for k in range(n):
+        code = status[k]
+        if code < 0 or code >= n_codes:
+            return False, counts, np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
+        counts[code] += 1
+    start = np.empty(n_codes, dtype=np.intp)  # next slot of each code in grouped
+    at = 0
+    for code in range(1, n_codes):
+        start[code] = at
+        at += counts[code]
+    valid = np.empty(counts[0], dtype=np.intp)
+    grouped = np.empty(n - counts[0], dtype=np.intp)
+    w = 0
+    for k in range(n):
+        code = status[k]
+        if code == 0:
+            valid[w] = k
+            w += 1
+        else:
+            grouped[start[code]] = k
+            start[code] += 1
+    return True, counts, valid, grouped
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"outlier_rounds": outlier_rounds, "diagonal_points": diagonal_points}
+KERNELS = {"outlier_rounds": outlier_rounds, "diagonal_points": diagonal_points, "beam_status": beam_status}

@@ -154,6 +154,10 @@ def _range_filter(
     """:func:`range_filter`, and the kept positions into the scan's arrays."""
     _check_interval(range_min, range_max)
     status = np.asarray(scan.status)
+    if range_min is None and range_max is None:
+        compiled = _compiled_range_filter(scan, status)
+        if compiled is not None:
+            return compiled
     keep = status == BeamStatus.VALID
     removed: dict[str, int] = {}
     removed_indices: dict[str, np.ndarray] = {}
@@ -185,6 +189,31 @@ def _range_filter(
         keep &= inside
     positions = np.flatnonzero(keep)
     return FilterResult(scan.indices[positions], removed, removed_indices, rounds=1), positions
+
+
+def _compiled_range_filter(scan: Scan, status: np.ndarray) -> tuple[FilterResult, np.ndarray] | None:
+    """:func:`_range_filter` without an interval by its compiled kernel, or None for the numpy path.
+
+    One pass over the beams instead of two or three array passes per reason
+    that occurs. None when the kernels are off, for a status array that is
+    not the int8 vector :class:`Scan` builds, and for an unknown status code
+    (the numpy path names it).
+    """
+    kernels = _compiled.kernels("preprocess")
+    if kernels is None or status.ndim != 1 or status.dtype != np.int8:
+        return None
+    ok, counts, positions, grouped = kernels["beam_status"](status, len(BeamStatus))
+    if not ok:
+        return None
+    removed: dict[str, int] = {}
+    removed_indices: dict[str, np.ndarray] = {}
+    at = 0  # the kernel groups the removed positions by code, in code order as the numpy path
+    for code in np.flatnonzero(counts[1:]).tolist():
+        count = int(counts[code + 1])
+        removed[_REASONS[code + 1]] = count
+        removed_indices[_REASONS[code + 1]] = scan.indices.take(grouped[at : at + count])
+        at += count
+    return FilterResult(scan.indices.take(positions), removed, removed_indices, rounds=1), positions
 
 
 def spacing_excess(

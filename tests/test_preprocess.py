@@ -18,7 +18,7 @@ from probseg.preprocess import (
     range_filter,
     spacing_excess,
 )
-from probseg.scan import HOKUYO_UTM30LX, SICK_LMS200, Scan
+from probseg.scan import HOKUYO_UTM30LX, SICK_LMS200, BeamStatus, Scan
 
 STEP = np.deg2rad(0.5)
 ANGLES = -np.pi / 2 + STEP * np.arange(361)
@@ -543,3 +543,59 @@ def test_points_of_an_empty_scan_and_of_a_sensor_with_a_scalar_sigma():
     got, want = _points_both_ways(scan)
     _assert_same_points(got, want, "scalar sigma")
     assert np.all(got.polar_cov[:, 0, 0] == 0.02**2)
+
+
+# -- the compiled range filter (beam_status) equals the numpy path -----------
+
+def _assert_same_range_filter(scan, label=""):
+    from probseg import _compiled
+    from probseg.preprocess import _range_filter
+
+    got, got_positions = _range_filter(scan)
+    with _compiled.numpy_paths():
+        want, want_positions = _range_filter(scan)
+    np.testing.assert_array_equal(got_positions, want_positions, err_msg=label)
+    assert got_positions.dtype == want_positions.dtype, label
+    _assert_same_filter(got, want, label)
+    assert list(got.removed) == list(want.removed), label  # the reasons in the same order
+
+
+def test_compiled_range_filter_equals_numpy_on_recorded_logs(log_scans):
+    for label, scan in log_scans:
+        _assert_same_range_filter(scan, label)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 400), bad=st.sampled_from([0.0, 0.1, 0.5, 1.0]))
+def test_compiled_range_filter_equals_numpy_on_every_kind_of_reading(seed, n, bad):
+    rng = np.random.default_rng(seed)
+    r = rng.uniform(0.01, 9.0, n)
+    hit = rng.random(n) < bad
+    r[hit] = rng.choice([np.nan, np.inf, -np.inf, 0.0, -1.0, 8.191, 20.0, 0.005], int(hit.sum()))
+    scan = Scan.from_ranges(r, -np.pi / 2 + STEP * np.arange(n), range_min=0.02, range_max=10.0,
+                            sensor=SICK_LMS200, sentinels=(8.191,))
+    _assert_same_range_filter(scan, f"seed {seed}")
+    got = range_filter(scan)
+    assert got.indices.size + got.n_removed == n
+
+
+def test_compiled_range_filter_leaves_unknown_codes_and_intervals_to_numpy():
+    from probseg import _compiled
+    from probseg.errors import InvalidInputError
+
+    scan = Scan.from_ranges(wall_ranges(), ANGLES, range_max=8.191, sensor=SICK_LMS200)
+    for code in (9, -3):
+        status = np.zeros(361, dtype=np.int8)
+        status[[5, 7]] = [BeamStatus.NAN, code]
+        bad = scan.replace(status=status)
+        with pytest.raises(InvalidInputError, match=f"beam 7 has an unknown status code {code}"):
+            range_filter(bad)
+        with pytest.raises(InvalidInputError, match=f"beam 7 has an unknown status code {code}"), \
+                _compiled.numpy_paths():
+            range_filter(bad)
+    # A tighter interval: the numpy path, with the kernel's own beams unchanged.
+    r = wall_ranges()
+    r[[3, 4]] = np.nan
+    scan = Scan.from_ranges(r, ANGLES, range_max=8.191, sensor=SICK_LMS200)
+    out = range_filter(scan, range_max=5.0)
+    assert out.removed["nan"] == 2 and out.removed[OUTSIDE_USABLE_RANGE] > 0
