@@ -103,9 +103,10 @@ def pair_test(xy, polar, cov, j, o, kind, threshold, per_metre, m2, limit, cos_i
 def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_incidence, max_rounds,
                    few_isolated):
     # preprocess._outlier_rounds for n >= 2 points. Returns (status, alive
-    # positions, removed positions, rounds, converged). The state is that of its array path:
-    # the alive positions, and for each pair of alive neighbours k, k+1 the
-    # decision with k judged (nxt[k]) and with k+1 judged (prv[k]).
+    # positions, removed positions, rounds, converged). The state is that of
+    # its array path: the alive positions, and for each pair of alive
+    # neighbours k, k+1 the decision with k judged (nxt[k]) and with k+1
+    # judged (prv[k]).
     #
     # The lookups of a pair's decision are written out where they are used:
     # as a function of the tables, called or inlined by numba, a lookup

@@ -428,7 +428,8 @@ def test_compiled_outlier_filter_raises_what_numpy_raises():
     cov[50, 0, 1] += 1e-3  # not symmetric
     asymmetric = ScanPoints(good.xy, cov, good.polar, good.polar_cov, good.indices)
     cases = [(bad_cov, MahalanobisGate(), CovarianceError), (bad_xy, None, NonFiniteError),
-             (bad_xy, MahalanobisGate(model_sigma=0.01), NonFiniteError), (asymmetric, MahalanobisGate(), CovarianceError)]
+             (bad_xy, MahalanobisGate(model_sigma=0.01), NonFiniteError),
+             (asymmetric, MahalanobisGate(), CovarianceError)]
     for points, gate, error in cases:
         with pytest.raises(error) as numpy_error, _compiled.numpy_paths():
             outlier_filter(points, gate)
