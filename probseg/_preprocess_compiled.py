@@ -100,8 +100,7 @@ def pair_test(xy, polar, cov, j, o, kind, threshold, per_metre, m2, limit, cos_i
 
 
 @njit
-def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_incidence, max_rounds,
-                   few_isolated):
+def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_incidence, max_rounds):
     # preprocess._outlier_rounds for n >= 2 points. Returns (status, alive
     # positions, removed positions, rounds, converged). The state is that of
     # its array path: the alive positions, and for each pair of alive
@@ -158,10 +157,6 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
         n_iso += iso[k]
     if n_iso == 0:
         return OK, alive, no_alive, 0, True
-    # numpy walks few isolated points (_sparse_rounds) or all of them; the two
-    # differ only in the converged flag when max_rounds is reached: the sparse
-    # walk reports whether anything is still isolated, the array path False.
-    sparse = n_iso <= few_isolated
     rounds = 0
     converged = False
     while rounds < max_rounds:
@@ -253,7 +248,7 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
             w += 1
         m = w
         rounds += 1
-    if not converged and sparse:
+    if not converged:  # max_rounds ran out: converged if nothing is still isolated (a lone survivor is)
         still = m == 1
         for k in range(m if m >= 2 else 0):
             if (k == m - 1 or not nxt[k]) and (k == 0 or not prv[k - 1]):

@@ -492,6 +492,15 @@ def _outlier_rounds(
             near_prev[fresh] = near_next[fresh] if gate.needs_variance else tests.near(b, a)
         alive = alive[pos]
         rounds += 1
+    if not converged:
+        # max_rounds ran out; converged says whether anything is still isolated,
+        # as _sparse_rounds says it (a lone survivor is).
+        m = alive.size
+        if m >= 2:
+            iso = np.ones(m, dtype=bool)
+            iso[:-1] = ~near_next
+            iso[1:] &= ~near_prev
+        converged = m == 0 or (m >= 2 and not iso.any())
     return alive, rounds, converged
 
 
@@ -528,7 +537,7 @@ def _compiled_rounds(
     except (TypeError, ValueError):  # NaN or not a number: numpy's comparison decides
         return None
     status, alive, removed, rounds, converged = kernels["outlier_rounds"](
-        xy, polar, cov, *params, float(_cos_deg(max_incidence_deg)), allowed, _FEW_ISOLATED)
+        xy, polar, cov, *params, float(_cos_deg(max_incidence_deg)), allowed)
     if status != _compiled.OK:
         return None
     return alive, int(rounds), bool(converged), removed

@@ -18,6 +18,7 @@ from probseg.preprocess import (
     range_filter,
     spacing_excess,
 )
+from probseg.preprocess import _sparse_rounds as _sparse_rounds_unpatched
 from probseg.scan import HOKUYO_UTM30LX, SICK_LMS200, BeamStatus, Scan
 
 STEP = np.deg2rad(0.5)
@@ -355,21 +356,28 @@ def test_compiled_outlier_rounds_equal_numpy_on_simulated_scans(world):
             _assert_same_filter(got, want, f"{world} {gate!r}")
 
 
-def test_compiled_outlier_rounds_equal_numpy_when_max_rounds_ends_the_work(rng):
-    # The last allowed round removes the last isolated point: numpy's two
-    # walks report converged differently there (see _preprocess_compiled), and
-    # the kernel reports what numpy does.
-    seen = set()
+def test_compiled_outlier_rounds_equal_numpy_when_max_rounds_ends_the_work(rng, monkeypatch):
+    # The last allowed round removes the last isolated point: converged, by
+    # both numpy walks (few isolated points, or all points) and the kernel;
+    # one round fewer leaves some isolated: not converged.
+    import probseg.preprocess as pre
+
+    sparse_walks = []
+    monkeypatch.setattr(pre, "_sparse_rounds", lambda *a: sparse_walks.append(1) or _sparse_rounds_unpatched(*a))
+    walks = set()
     for clutter in (0.02, 0.05, 0.6, 0.8):
         for _ in range(4):
             points = _cluttered(rng, 361, clutter)
             full = outlier_filter(points)
-            if full.rounds == 0:
-                continue
-            got, want = _both_paths(points, max_rounds=full.rounds)
-            _assert_same_filter(got, want, f"clutter {clutter}")
-            seen.add(want.converged)
-    assert seen == {True, False}
+            for allowed, done in ((full.rounds, True), (full.rounds - 1, False)):
+                if allowed < 1:
+                    continue
+                walked = len(sparse_walks)
+                got, want = _both_paths(points, max_rounds=allowed)
+                walks.add(len(sparse_walks) > walked)
+                _assert_same_filter(got, want, f"clutter {clutter}, {allowed} rounds")
+                assert want.converged is done, f"clutter {clutter}, {allowed} rounds"
+    assert walks == {True, False}  # both numpy walks were exercised
 
 
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 4])
