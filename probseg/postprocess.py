@@ -10,7 +10,9 @@ Every segmenter hands its point groups to the same chain of small stages:
 3. :func:`drop_small` drops groups with fewer than ``min_points`` (§6.1);
 4. :func:`split_inconsistent` splits a group whose residuals its points'
    covariances cannot explain, and :func:`merge_consistent` joins
-   neighbours that one line explains (beyond the thesis);
+   neighbours that one line explains, and :func:`refine_ends` moves a
+   group's end to where it and the points beyond fit two lines best
+   (beyond the thesis);
 5. :func:`fit_groups` fits each group's line with its covariance, by total
    least squares or the EIF (§6.2);
 6. :func:`resolve_overlaps` merges, cuts or erases groups whose beam-index
@@ -61,6 +63,7 @@ __all__ = [
     "split_inconsistent",
     "resolve_overlaps",
     "merge_consistent",
+    "refine_ends",
     "acquire_endpoints",
     "close_corners",
     "check_length",
@@ -131,7 +134,17 @@ class SegmentCriteria:
         needs absorbing. None disables the stage.
     max_end_trim : int
         At most this many members leave each end of a group (default 4: a door
-        jamb seen at grazing incidence gives up to four points on a leaf's end).
+        jamb seen at grazing incidence gives up to four points on a leaf's end),
+        in :func:`trim_ends` and in :func:`refine_ends`.
+    refine_ends : bool
+        Whether :func:`refine_ends` moves a group's end to the maximum
+        likelihood boundary between its line and the line of the points
+        beyond (it needs ``consistency_gate``). Off by default: on 200 random
+        polygons (3 cm noise, seeds 3-6) it takes RANSAC's FP rate from
+        0.115-0.128 to 0.073-0.086 and Hough by revoting's from 0.110-0.123
+        to 0.083-0.089, but on the first 60 scans of four Radish logs the
+        fraction of rays that hit a segment falls by 0.003-0.020, and next to
+        a door jamb it takes face points (see docs/processing.md).
     drop_duplicates : bool
         Whether a group that repeats another's beams exactly is dropped
         before the fits (Hough by neighbourship hands over about half of its
@@ -167,6 +180,7 @@ class SegmentCriteria:
     merge_alpha: float = 0.05
     end_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.0)
     max_end_trim: int = 4
+    refine_ends: bool = False
     drop_duplicates: bool = True
     assign_corners: bool = True
     extreme_search: bool = True
@@ -195,6 +209,8 @@ class SegmentCriteria:
             if value is not None and not isinstance(value, MahalanobisGate):
                 raise ConfigError(f"SegmentCriteria.{name} must be a MahalanobisGate or None, got "
                                   f"{type(value).__name__}")
+        if not isinstance(self.refine_ends, (bool, np.bool_)):
+            raise ConfigError(f"SegmentCriteria.refine_ends must be True or False, got {self.refine_ends!r}")
         if int(self.max_end_trim) != self.max_end_trim or self.max_end_trim < 0:
             raise ConfigError(f"SegmentCriteria.max_end_trim must be an integer >= 0, got {self.max_end_trim!r}")
         if (isinstance(self.merge_alpha, bool) or not isinstance(self.merge_alpha, (int, float, np.floating))
@@ -251,7 +267,7 @@ class PostprocessResult:
     diagnostics : dict
         One entry per stage (``split_gaps``, ``assign_corners``,
         ``trim_ends``, ``drop_small``, ``split_inconsistent``,
-        ``merge_consistent``, ``resolve_overlaps``, ``close_corners``,
+        ``merge_consistent``, ``refine_ends``, ``resolve_overlaps``, ``close_corners``,
         ``check_length``) with its counts and indices, plus
         ``removed_points``: beam indices that were in some input group and
         are in no output segment, per stage that removed them.
@@ -1391,6 +1407,153 @@ def _merge_rounds_compiled(points: ScanPoints, members_in: list[np.ndarray], fla
     return StageResult(members, {"n_merged": len(merged_ranges), "merged_ranges": merged_ranges})
 
 
+# -- stage 3d: end boundaries against the points beyond ---------------------------------
+
+def refine_ends(points: ScanPoints, groups: Sequence[Any], criteria: SegmentCriteria = SegmentCriteria(),
+                gate: Gate | None = None) -> StageResult:
+    """Move each group's end to the most likely boundary with the points beyond it.
+
+    RANSAC (§5.3) and the Hough transform (§5.4) collect a group as the
+    points within a band around one line, so a group ends where the band
+    leaves the scan, not where the wall does: near a corner the band holds
+    the first points of the next wall as well. On a short wall (5 to 9
+    points, the edges of a 60-vertex polygon) two or three such points tilt
+    the line beyond its own 3σ, and they are too few for the group's own
+    residuals to show it (:func:`trim_ends` tests one end point against a
+    line the others still tilt). Split & Merge (§5.2) has no such problem:
+    it splits at the point farthest from a chord, at the corner.
+
+    The points beyond the end are the evidence. For each end, up to
+    ``min_points`` points that follow it in the scan (the neighbouring wall,
+    whether or not some group holds them), as far as the gap test of
+    :func:`split_gaps` lets the scan continue and at least three (two
+    points fit any line), and the group's last ``k``
+    members (``0 <= k <= max_end_trim``, the group keeping ``min_points``)
+    are modelled as two lines, the group's ``n - k`` first members on one
+    and the ``k`` members with the points beyond on the other. ``k`` is the
+    maximum likelihood boundary: it minimises the sum of the two lines'
+    normalised residual sums ``T`` (:func:`_residual_sums` under
+    ``criteria.consistency_gate``; the two models have the same number of
+    parameters, so the likelihood alone decides, a tie for the end as it
+    is). A boundary is only moved where there is one to place: the run of
+    the group's points and the points beyond must not be one line, the
+    two-line likelihood ratio ``T(all) - T(two lines)`` exceeding the
+    chi-square quantile with 2 degrees of freedom at the consistency gate's
+    level (where the group simply continues along its wall, every boundary
+    fits equally well and none is moved). The members beyond the boundary
+    leave the group. The last ends of all groups are refined first, then the
+    first ends of the groups so trimmed.
+
+    Not in the thesis, like the other consistency stages; off unless
+    ``criteria.refine_ends`` is True, and off when
+    ``criteria.consistency_gate`` is None or ``criteria.max_end_trim`` is 0.
+
+    Parameters
+    ----------
+    points : ScanPoints
+    groups : sequence of PointGroup, FittedGroup or index arrays
+    criteria : SegmentCriteria
+    gate : Gate, optional
+        The gap test between the end and the points beyond (as
+        :func:`split_gaps`); default ``criteria.gap_gate``.
+
+    Returns
+    -------
+    StageResult
+        ``items``: the groups' beam index arrays sorted by first beam index.
+        ``diagnostics``: ``n_refined`` (ends moved), ``refined_indices``
+        (beams that left a group, sorted).
+    """
+    return _on_sorted(groups, lambda members: _refine_ends(points, members, criteria, gate))
+
+
+def _beyond(points: ScanPoints, ends: np.ndarray, step: int, count: int, criteria: SegmentCriteria,
+            gate: Gate) -> list[np.ndarray]:
+    """For each end position: up to ``count`` positions that follow it ``step`` (+1 or -1) apart.
+
+    The run stops before the first pair that the gap test of
+    :func:`split_gaps` would split (distance or missing beams); one batched
+    test for all ends.
+    """
+    N = len(points)
+    chains = [np.arange(e + step, e + step * (count + 1), step) for e in ends.tolist()]
+    chains = [c[(c >= 0) & (c < N)] for c in chains]
+    # Each chain with its end in front, in ascending position order for the test.
+    rows = [np.concatenate(([e], c)) for e, c in zip(ends.tolist(), chains)]
+    asc = [r if step > 0 else r[::-1] for r in rows]
+    flat = np.concatenate(asc)
+    far, gap = _gap_breaks(points, flat, criteria, gate)
+    broken = far | gap
+    out = []
+    at = 0
+    for r, c in zip(asc, chains):
+        b = broken[at:at + r.size - 1]  # the pairs inside this chain; the one after it joins two chains
+        at += r.size
+        if step < 0:
+            b = b[::-1]  # from the end outwards
+        cut = np.flatnonzero(b)
+        out.append(c[:int(cut[0])] if cut.size else c)
+    return out
+
+
+def _refine_ends(points: ScanPoints, members: list[np.ndarray], criteria: SegmentCriteria,
+                 gate: Gate | None) -> StageResult:
+    """:func:`refine_ends` on non-empty index arrays sorted by first beam."""
+    consistency = criteria.consistency_gate
+    empty = {"n_refined": 0, "refined_indices": np.empty(0, np.intp)}
+    if not criteria.refine_ends or consistency is None or criteria.max_end_trim == 0 or not members:
+        return StageResult(tuple(members), empty)
+    gap_gate = criteria.gap_gate if gate is None else gate
+    limit = float(chi2_thresholds(consistency.alpha, [2])[0])
+    pos = _positions(points, members)
+    removed: list[np.ndarray] = []
+    for step in (1, -1):  # the last ends, then the first ends
+        todo = [g for g, p in enumerate(pos) if p.size > criteria.min_points]
+        if not todo:
+            continue
+        ends = np.array([pos[g][-1] if step > 0 else pos[g][0] for g in todo], dtype=np.intp)
+        beyond = _beyond(points, ends, step, criteria.min_points, criteria, gap_gate)
+        # The line beyond needs a residual to be a line at all: two points fit any.
+        cases = [(g, o) for g, o in zip(todo, beyond) if o.size >= 3]
+        if not cases:
+            continue
+        # Every candidate boundary of every case in one batch: for k = 0 .. kmax
+        # the head (the first n - k members) and the rest (k members and the
+        # points beyond), then the run of all of them.
+        pieces: list[np.ndarray] = []
+        layout = []
+        for g, o in cases:
+            seq = pos[g] if step > 0 else pos[g][::-1]  # towards the end
+            n = seq.size
+            kmax = min(int(criteria.max_end_trim), n - criteria.min_points)
+            for k in range(kmax + 1):
+                pieces.append(seq[:n - k])
+                pieces.append(np.concatenate((seq[n - k:], o)))
+            pieces.append(np.concatenate((seq, o)))
+            layout.append((g, kmax))
+        flat, bounds = _flatten_positions(pieces)
+        T = _residual_sums(points, flat, bounds, consistency)
+        at = 0
+        for g, kmax in layout:
+            two = T[at:at + 2 * (kmax + 1):2] + T[at + 1:at + 2 * (kmax + 1):2]
+            whole = T[at + 2 * (kmax + 1)]
+            at += 2 * (kmax + 1) + 1
+            k = int(np.argmin(two))  # the first of equal minima: the end as it is wins a tie
+            if k == 0 or not two[k] < two[0] or not whole - two[k] > limit:
+                continue
+            p = pos[g]
+            gone, pos[g] = (p[-k:], p[:-k]) if step > 0 else (p[:k], p[k:])
+            removed.append(gone)
+    arrays = sorted((points.indices.take(p) for p in pos), key=lambda a: (int(a[0]), int(a[-1])))
+    lost = np.unique(points.indices.take(np.concatenate(removed))) if removed else np.empty(0, np.intp)
+    return StageResult(tuple(arrays), {"n_refined": len(removed), "refined_indices": lost})
+
+
+def _flatten_positions(pieces: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Position arrays laid out as :func:`_flatten` does: ``(flat, bounds)``."""
+    return np.concatenate(pieces).astype(np.intp, copy=False), _sized(pieces)
+
+
 # -- stage 4: overlaps -------------------------------------------------------------
 
 def _first_overlap(keys: Sequence[tuple[int, int]]) -> tuple[int, int] | None:
@@ -1902,6 +2065,9 @@ def postprocess(
         # A union can end in the few points of a door jamb that its smaller
         # side carried in: the end test again, on the unions only.
         ends, joined, _ = _trim_made(points, joined, joined.diagnostics["merged_ranges"], ends, criteria)
+    refined = _refine_ends(points, list(joined.items), criteria, gate)
+    if refined.diagnostics["n_refined"]:
+        joined = StageResult(refined.items, joined.diagnostics)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, joined.items)
@@ -1932,12 +2098,14 @@ def postprocess(
         "split_inconsistent": consistent.diagnostics,
         "resolve_overlaps": overlaps.diagnostics,
         "merge_consistent": joined.diagnostics,
+        "refine_ends": refined.diagnostics,
         "close_corners": closing.diagnostics,
         "check_length": length.diagnostics,
         "removed_points": {
             "trim_ends": gone(ends.diagnostics["trimmed_indices"]),
             "drop_small": gone(small.diagnostics["dropped_indices"]),
             "split_inconsistent": gone(consistent.diagnostics["dropped_indices"]),
+            "refine_ends": gone(refined.diagnostics["refined_indices"]),
             "resolve_overlaps": gone(overlaps.diagnostics["removed_indices"]),
             "check_length": gone(np.concatenate([length.diagnostics["too_short_indices"],
                                                  length.diagnostics["too_sparse_indices"]])),

@@ -198,8 +198,9 @@ def test_a_shared_corner_goes_to_its_wall_and_the_corner_stays_closed(rng):
     assert np.hypot(*(first.end - [2.0, 2.0])) < 0.03
     for seg in result.segments:
         np.testing.assert_allclose(seg.line.residual(np.stack((seg.start, seg.end))), 0.0, atol=1e-9)
-    # Off: the beam stays in both, the endpoints are projections.
-    off = postprocess(pts, [group(a), group(b)], criteria=SegmentCriteria(assign_corners=False, end_gate=None))
+    # Off (and no end stage to move it): the beam stays in both, the endpoints are projections.
+    off = postprocess(pts, [group(a), group(b)],
+                      criteria=SegmentCriteria(assign_corners=False, end_gate=None, refine_ends=False))
     assert off.segments[0].indices[-1] == off.segments[1].indices[0] == w1[0]
     assert off.diagnostics["close_corners"]["n_closed"] == 0
 

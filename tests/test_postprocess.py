@@ -21,6 +21,7 @@ from probseg.postprocess import (
     drop_small,
     fit_groups,
     postprocess,
+    refine_ends,
     resolve_overlaps,
     split_gaps,
 )
@@ -294,6 +295,91 @@ def test_short_and_sparse_segments_are_dropped():
     out = check_length([short, ok, sparse], SegmentCriteria(min_length=0.1, min_density=10.0))
     assert out.items == (ok,)  # 5 points over 1 m: 0.25 m spacing, sparser than 10 per metre
     assert out.diagnostics["n_too_sparse"] == 1 and out.diagnostics["n_too_short"] == 1
+
+
+# -- refine_ends --------------------------------------------------------------------
+
+# Two walls meeting at a corner (3, 0.3): a band around the first catches the
+# first points of the second.
+CORNER_WALLS = [((3.0, -1.0), (3.0, 0.3)), ((3.0, 0.3), (2.2, 1.2))]
+
+
+ON = SegmentCriteria(refine_ends=True)
+
+
+def corner_scan(noise: float = 0.0, seed: int = 0):
+    r, wall = cast(CORNER_WALLS, noise, np.random.default_rng(seed))
+    return r, np.flatnonzero(wall == 0), np.flatnonzero(wall == 1)
+
+
+def test_refine_ends_gives_up_the_next_walls_points_at_a_corner():
+    r, a, b = corner_scan()
+    g = np.concatenate((a[-10:], b[:2]))
+    out = refine_ends(points_of(r), [group(g)], ON)
+    np.testing.assert_array_equal(out.items[0], a[-10:])
+    assert out.diagnostics["n_refined"] == 1
+    np.testing.assert_array_equal(out.diagnostics["refined_indices"], b[:2])
+
+
+def test_refine_ends_moves_both_ends_and_keeps_a_clean_end():
+    # The second wall's group holds the corner's last point of the first wall at its start.
+    r, a, b = corner_scan()
+    out = refine_ends(points_of(r), [group(a[-10:]), group(np.concatenate((a[-1:], b[:12])))], ON)
+    np.testing.assert_array_equal(out.items[0], a[-10:])
+    np.testing.assert_array_equal(out.items[1], b[:12])
+
+
+def test_refine_ends_keeps_min_points():
+    r, a, b = corner_scan()
+    g = np.concatenate((a[-4:], b[:2]))  # 6 members: at most one may go
+    out = refine_ends(points_of(r), [group(g)], ON)
+    np.testing.assert_array_equal(out.items[0], g[:5])
+
+
+def test_refine_ends_leaves_a_group_that_its_wall_continues():
+    # Noisy points: some boundary fits a little better by chance, but one line
+    # explains the group and the points beyond, so there is no boundary to move.
+    r, a, _ = corner_scan(noise=0.01, seed=4)
+    for start in range(0, 30, 3):
+        g = a[start:start + 10]
+        out = refine_ends(points_of(r), [group(g)], ON)
+        np.testing.assert_array_equal(out.items[0], g)
+
+
+def test_refine_ends_does_not_look_across_a_gap():
+    r, a, b = corner_scan()
+    r = r.copy()
+    r[b[2:]] = 6.0  # beyond the group's two foreign points the scan jumps to a far surface
+    g = np.concatenate((a[-10:], b[:2]))
+    out = refine_ends(points_of(r), [group(g)], ON)
+    np.testing.assert_array_equal(out.items[0], g)
+
+
+def test_refine_ends_off():
+    r, a, b = corner_scan()
+    g = np.concatenate((a[-10:], b[:2]))
+    for criteria in (SegmentCriteria(), SegmentCriteria(refine_ends=True, consistency_gate=None),
+                     SegmentCriteria(refine_ends=True, max_end_trim=0)):
+        out = refine_ends(points_of(r), [group(g)], criteria)
+        np.testing.assert_array_equal(out.items[0], g)
+        assert out.diagnostics["n_refined"] == 0
+    with pytest.raises(ConfigError):
+        SegmentCriteria(refine_ends=1)
+
+
+def test_postprocess_reports_the_refined_points():
+    r, a, b = corner_scan()
+    points = points_of(r)
+    g = np.concatenate((a[-10:], b[:2]))
+    assert postprocess(points, [group(g)]).diagnostics["refine_ends"]["n_refined"] == 0  # off by default
+    result = postprocess(points, [group(g)], ON)
+    # The one-point end test (trim_ends) takes the outer foreign point; the
+    # inner one passes it and leaves here.
+    removed = result.diagnostics["removed_points"]
+    assert result.diagnostics["refine_ends"]["n_refined"] == 1
+    assert removed["refine_ends"].size
+    np.testing.assert_array_equal(np.union1d(removed["trim_ends"], removed["refine_ends"]), b[:2])
+    np.testing.assert_array_equal(result.segments[0].indices, a[-10:])
 
 
 # -- the chain --------------------------------------------------------------------------
