@@ -22,9 +22,12 @@ Three stages run whole in one call each, since between their numpy rounds
 the Python bookkeeping cost more than the arithmetic: the end trim with its
 consistency check (``trim_lines``, :func:`probseg.postprocess._trim_lines`),
 the rounds of cuts of :func:`probseg.postprocess.split_inconsistent`
-(``split_rounds``) and the rounds of merges of
-:func:`probseg.postprocess.merge_consistent` (``merge_rounds``). Together
-they took about a third of the postprocessing of a csail scan.
+(``split_rounds``), the rounds of merges of
+:func:`probseg.postprocess.merge_consistent` (``merge_rounds``) and the end
+refinement of :func:`probseg.postprocess.refine_ends` (``refine_rounds``).
+The first three took about a third of the postprocessing of a csail scan;
+the refinement alone cost numpy 0.25-0.42 ms a scan and costs the kernel
+0.02-0.07 ms.
 ``tests/test_compiled.py`` compares every kernel with the numpy code, kernel
 by kernel and in whole pipelines.
 
@@ -659,6 +662,116 @@ def split_rounds(xy, c4, beams, flat, bounds, min_points, table, m2, zero_residu
     return n_bad, out_flat, out_b, T_sorted, cuts[:n_cuts].copy(), dropped[:n_dropped].copy(), made[:n_made].copy()
 
 
+@njit
+def _run_beyond(xy, c4, ranges, bearings, beams, e, step, count, gkind, gthreshold, gper_metre, gm2, glimit,
+                cos_incidence, max_invalid, out):
+    # postprocess._beyond for one end position e: up to count positions that
+    # follow it step apart, as far as the gap test lets the scan continue
+    # (each pair tested in beam order). Fills out, returns how many, or -1
+    # for a pair the gap test cannot judge.
+    N = xy.shape[0]
+    pair = np.empty(2, dtype=np.intp)
+    prev = e
+    m = 0
+    for j in range(1, count + 1):
+        q = e + step * j
+        if q < 0 or q >= N:
+            break
+        pair[0], pair[1] = (prev, q) if step > 0 else (q, prev)
+        far, gap, status = gap_breaks(xy, c4, ranges, bearings, beams, pair, gkind, gthreshold, gper_metre, gm2,
+                                      glimit, cos_incidence, max_invalid)
+        if status != OK:
+            return -1
+        if far[0] or gap[0]:
+            break
+        out[m] = q
+        m += 1
+        prev = q
+    return m
+
+
+@njit
+def refine_rounds(xy, c4, ranges, bearings, beams, flat, bounds, min_points, max_end_trim, gkind, gthreshold,
+                  gper_metre, gm2, glimit, cos_incidence, max_invalid, limit, m2, zero_residual, eps):
+    # postprocess._refine_ends on positions: the last ends of all groups,
+    # then the first ends, each moved to the maximum likelihood boundary
+    # with the points beyond where the run is not one line. Returns each
+    # group's kept range [lo, hi) into flat, the positions removed (in the
+    # order the ends moved, end by end), the number of ends moved and a status.
+    G = bounds.size - 1
+    lo = bounds[:-1].copy()
+    hi = bounds[1:].copy()
+    removed = np.empty(flat.size, dtype=np.intp)
+    n_removed = 0
+    n_moved = 0
+    beyond = np.empty(min_points, dtype=np.intp)
+    for step in (1, -1):
+        # The candidate pieces of every case of this step are tested in one
+        # batch in numpy, whose coincidence scale is that of all of them.
+        n_cases = 0
+        case_g = np.empty(G, dtype=np.intp)
+        case_o = np.empty((G, min_points), dtype=np.intp)
+        case_m = np.empty(G, dtype=np.intp)
+        big = 0.0
+        for g in range(G):
+            n = hi[g] - lo[g]
+            if n <= min_points:
+                continue
+            e = flat[hi[g] - 1] if step > 0 else flat[lo[g]]
+            m = _run_beyond(xy, c4, ranges, bearings, beams, e, step, min_points, gkind, gthreshold, gper_metre,
+                            gm2, glimit, cos_incidence, max_invalid, beyond)
+            if m < 0:
+                return lo, hi, removed[:0].copy(), 0, UNJUDGED
+            if m < 3:  # the line beyond needs a residual: two points fit any line
+                continue
+            case_g[n_cases] = g
+            case_o[n_cases, :m] = beyond[:m]
+            case_m[n_cases] = m
+            n_cases += 1
+            for q in range(lo[g], hi[g]):
+                p = flat[q]
+                big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+            for j in range(m):
+                p = beyond[j]
+                big = max(big, abs(xy[p, 0]), abs(xy[p, 1]))
+        for c in range(n_cases):
+            g, m = case_g[c], case_m[c]
+            n = hi[g] - lo[g]
+            kmax = min(max_end_trim, n - min_points)
+            # The members towards the end, then the points beyond: the order
+            # numpy concatenates (and sums) them in.
+            seq = np.empty(n + m, dtype=np.intp)
+            for j in range(n):
+                seq[j] = flat[lo[g] + j] if step > 0 else flat[hi[g] - 1 - j]
+            seq[n:] = case_o[c, :m]
+            repeat = np.zeros(n + m, dtype=np.bool_)
+            two = np.empty(kmax + 1)
+            for k in range(kmax + 1):
+                head = span_residual_sum(xy, c4, seq, repeat, 0, n - k, big, m2, zero_residual, eps)
+                rest = span_residual_sum(xy, c4, seq, repeat, n - k, n + m, big, m2, zero_residual, eps)
+                two[k] = head + rest
+            whole = span_residual_sum(xy, c4, seq, repeat, 0, n + m, big, m2, zero_residual, eps)
+            # np.argmin: the first NaN, else the first of equal minima (the end as it is wins a tie).
+            k = 0
+            for j in range(kmax + 1):
+                if two[j] != two[j]:
+                    k = j
+                    break
+                if two[j] < two[k]:
+                    k = j
+            if k == 0 or not two[k] < two[0] or not whole - two[k] > limit:
+                continue
+            if step > 0:
+                removed[n_removed:n_removed + k] = flat[hi[g] - k:hi[g]]
+                hi[g] -= k
+            else:
+                removed[n_removed:n_removed + k] = flat[lo[g]:lo[g] + k]
+                lo[g] += k
+            n_removed += k
+            n_moved += 1
+    return lo, hi, removed[:n_removed].copy(), n_moved, OK
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 @njit
 def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre, m2, limit, cos_incidence,
@@ -738,5 +851,5 @@ def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps
 
 
 KERNELS = {"corner_offsets": corner_offsets, "trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
-           "union_test": union_test, "merge_rounds": merge_rounds,
+           "union_test": union_test, "merge_rounds": merge_rounds, "refine_rounds": refine_rounds,
            "split_rounds": split_rounds}

@@ -244,6 +244,15 @@ def _default_criteria() -> Any:
     return SegmentCriteria()
 
 
+@functools.lru_cache(maxsize=8)
+def _refining(criteria: Any) -> Any:
+    # The criteria with refine_ends on, for a segmenter whose groups are
+    # bands (Segmenter.refines_ends); built once per criteria.
+    import dataclasses
+
+    return dataclasses.replace(criteria, refine_ends=True)
+
+
 def _criteria(criteria: Any) -> Any:
     if criteria is None:
         return _default_criteria()
@@ -279,7 +288,10 @@ def segment(
         One gate for every thresholded decision of every stage; see
         :func:`resolve_gate`. ``None`` keeps each stage's Euclidean default.
     criteria : SegmentCriteria, optional
-        Postprocessing criteria (§3.4, §8.1 defaults when omitted).
+        Postprocessing criteria (§3.4, §8.1 defaults when omitted). Where
+        its ``refine_ends`` is None (the default), the end refinement runs
+        for the segmenters whose ``refines_ends`` is True, those whose
+        groups are bands around a line.
     rng : numpy.random.Generator or int, optional
         Randomness for RANSAC and EM; seed 0 when omitted.
     outlier_filter : bool, optional
@@ -371,6 +383,8 @@ def _segment(
     t2 = time.perf_counter()
 
     if groups:
+        if criteria.refine_ends is None and getattr(segmenter, "refines_ends", False):
+            criteria = _refining(criteria)
         processed = post.postprocess(points, groups, criteria=criteria, gate=gate, fit=fit)
         segments = tuple(processed.segments)
         diagnostics["postprocess"] = dict(processed.diagnostics)

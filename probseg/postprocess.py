@@ -136,15 +136,20 @@ class SegmentCriteria:
         At most this many members leave each end of a group (default 4: a door
         jamb seen at grazing incidence gives up to four points on a leaf's end),
         in :func:`trim_ends` and in :func:`refine_ends`.
-    refine_ends : bool
+    refine_ends : bool or None
         Whether :func:`refine_ends` moves a group's end to the maximum
         likelihood boundary between its line and the line of the points
-        beyond (it needs ``consistency_gate``). Off by default: on 200 random
-        polygons (3 cm noise, seeds 3-6) it takes RANSAC's FP rate from
-        0.115-0.128 to 0.073-0.086 and Hough by revoting's from 0.110-0.123
-        to 0.083-0.089, but on the first 60 scans of four Radish logs the
-        fraction of rays that hit a segment falls by 0.003-0.020, and next to
-        a door jamb it takes face points (see docs/processing.md).
+        beyond (it needs ``consistency_gate``). None (the default) leaves it
+        to the segmenter: :func:`probseg.pipeline.segment` turns it on for
+        the segmenters whose ``refines_ends`` is True, those whose groups are
+        the points in a band around a line (RANSAC, RANSAC with split, Hough
+        by revoting, EM), and :func:`postprocess` called alone reads None as
+        off. On 200 random polygons (3 cm noise, seeds 3-6) it takes RANSAC's
+        FP rate from 0.115-0.128 to 0.073-0.086 and Hough by revoting's from
+        0.110-0.123 to 0.083-0.089; on the first 60 scans of four Radish logs
+        the fraction of rays that hit a segment falls by 0.003-0.020, and
+        next to a door jamb it takes a face's corner beam (see
+        docs/processing.md).
     drop_duplicates : bool
         Whether a group that repeats another's beams exactly is dropped
         before the fits (Hough by neighbourship hands over about half of its
@@ -180,7 +185,7 @@ class SegmentCriteria:
     merge_alpha: float = 0.05
     end_gate: MahalanobisGate | None = MahalanobisGate(alpha=0.001, model_sigma=0.0)
     max_end_trim: int = 4
-    refine_ends: bool = False
+    refine_ends: bool | None = None
     drop_duplicates: bool = True
     assign_corners: bool = True
     extreme_search: bool = True
@@ -209,8 +214,8 @@ class SegmentCriteria:
             if value is not None and not isinstance(value, MahalanobisGate):
                 raise ConfigError(f"SegmentCriteria.{name} must be a MahalanobisGate or None, got "
                                   f"{type(value).__name__}")
-        if not isinstance(self.refine_ends, (bool, np.bool_)):
-            raise ConfigError(f"SegmentCriteria.refine_ends must be True or False, got {self.refine_ends!r}")
+        if self.refine_ends is not None and not isinstance(self.refine_ends, (bool, np.bool_)):
+            raise ConfigError(f"SegmentCriteria.refine_ends must be True, False or None, got {self.refine_ends!r}")
         if int(self.max_end_trim) != self.max_end_trim or self.max_end_trim < 0:
             raise ConfigError(f"SegmentCriteria.max_end_trim must be an integer >= 0, got {self.max_end_trim!r}")
         if (isinstance(self.merge_alpha, bool) or not isinstance(self.merge_alpha, (int, float, np.floating))
@@ -1505,6 +1510,9 @@ def _refine_ends(points: ScanPoints, members: list[np.ndarray], criteria: Segmen
         return StageResult(tuple(members), empty)
     gap_gate = criteria.gap_gate if gate is None else gate
     limit = float(chi2_thresholds(consistency.alpha, [2])[0])
+    fast = _refine_rounds_compiled(points, members, criteria, gap_gate, limit)
+    if fast is not None:
+        return fast
     pos = _positions(points, members)
     removed: list[np.ndarray] = []
     for step in (1, -1):  # the last ends, then the first ends
@@ -1547,6 +1555,32 @@ def _refine_ends(points: ScanPoints, members: list[np.ndarray], criteria: Segmen
     arrays = sorted((points.indices.take(p) for p in pos), key=lambda a: (int(a[0]), int(a[-1])))
     lost = np.unique(points.indices.take(np.concatenate(removed))) if removed else np.empty(0, np.intp)
     return StageResult(tuple(arrays), {"n_refined": len(removed), "refined_indices": lost})
+
+
+def _refine_rounds_compiled(points: ScanPoints, members: list[np.ndarray], criteria: SegmentCriteria,
+                            gap_gate: Gate, limit: float) -> StageResult | None:
+    """:func:`_refine_ends` in one kernel call; None where the numpy path must run.
+
+    That is: the kernels are off, the gap gate is not a built-in one, or a
+    gap test met a value it cannot judge.
+    """
+    kernels = _compiled.kernels("postprocess")
+    kernel_gate = _compiled.gate_parameters(gap_gate, dof=2)
+    if kernels is None or kernel_gate is None:
+        return None
+    flat, bounds = _flatten(points, members)
+    lo, hi, removed, n_moved, status = kernels["refine_rounds"](
+        np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+        np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.polar[:, 1]),
+        np.ascontiguousarray(points.indices), flat, bounds, int(criteria.min_points), int(criteria.max_end_trim),
+        *kernel_gate, float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid), limit,
+        float(criteria.consistency_gate.model_sigma) ** 2, _ZERO_RESIDUAL, _EPS)
+    if status != _compiled.OK:
+        return None
+    beams = points.indices.take(flat)
+    arrays = sorted((beams[a:b] for a, b in zip(lo.tolist(), hi.tolist())), key=lambda a: (int(a[0]), int(a[-1])))
+    lost = np.unique(points.indices.take(removed)) if removed.size else np.empty(0, np.intp)
+    return StageResult(tuple(arrays), {"n_refined": int(n_moved), "refined_indices": lost})
 
 
 def _flatten_positions(pieces: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -117,11 +117,7 @@ def test_compiled_trim_ends_equals_the_numpy_loop(seed, monkeypatch):
         with monkeypatch.context() as m:
             _numpy_only(m)
             slow = trim_ends(points, groups, criteria, keep=keep)
-        assert len(fast.items) == len(slow.items)
-        for a, b in zip(fast.items, slow.items):
-            np.testing.assert_array_equal(a, b)
-        assert fast.diagnostics["n_trimmed"] == slow.diagnostics["n_trimmed"]
-        np.testing.assert_array_equal(fast.diagnostics["trimmed_indices"], slow.diagnostics["trimmed_indices"])
+        _assert_same_stage(fast, slow, keys=("n_trimmed",), array_keys=("trimmed_indices",))
     assert slow.diagnostics["n_trimmed"] > 0  # the scenes do exercise the trim
 
 
@@ -284,6 +280,25 @@ def test_compiled_accumulator_clusters_equal_scipy_labels(connectivity, wrap, mo
     assert count == 1 and labels[1, 4] == labels[4, 0] == 1
 
 
+def _with_and_without_kernels(monkeypatch, stage, *args):
+    """``stage(*args)`` with the kernels, then on the numpy paths."""
+    fast = stage(*args)
+    with monkeypatch.context() as m:
+        _numpy_only(m)
+        return fast, stage(*args)
+
+
+def _assert_same_stage(fast, slow, keys=(), array_keys=()):
+    """Two StageResults alike: the same index arrays, the same diagnostics under ``keys`` and ``array_keys``."""
+    assert len(fast.items) == len(slow.items)
+    for a, b in zip(fast.items, slow.items):
+        np.testing.assert_array_equal(a, b)
+    for key in keys:
+        assert fast.diagnostics[key] == slow.diagnostics[key], key
+    for key in array_keys:
+        np.testing.assert_array_equal(fast.diagnostics[key], slow.diagnostics[key], err_msg=key)
+
+
 def _cut_walls(seed):
     """The wall runs of simulated scans cut into pieces: some share their end beam, some leave beams out."""
     from probseg.preprocess import preprocess
@@ -324,14 +339,8 @@ def test_compiled_merge_rounds_equal_the_numpy_rounds(seed, monkeypatch):
                 (SegmentCriteria(consistency_gate=MahalanobisGate(alpha=0.05, model_sigma=0.0)), None))
     merged = refused = 0
     for (points, groups), (criteria, gate) in itertools.product(list(_cut_walls(seed)), settings):
-        fast = merge_consistent(points, groups, criteria, gate)
-        with monkeypatch.context() as m:
-            _numpy_only(m)
-            slow = merge_consistent(points, groups, criteria, gate)
-        assert len(fast.items) == len(slow.items)
-        for a, b in zip(fast.items, slow.items):
-            np.testing.assert_array_equal(a, b)
-        assert fast.diagnostics == slow.diagnostics
+        fast, slow = _with_and_without_kernels(monkeypatch, merge_consistent, points, groups, criteria, gate)
+        _assert_same_stage(fast, slow, keys=("n_merged", "merged_ranges"))
         merged += slow.diagnostics["n_merged"]
         # Neighbours left apart that touch (share a beam or follow on): pairs the tests refused.
         refused += sum(int(b[0]) - int(a[-1]) <= 1 for a, b in zip(slow.items[:-1], slow.items[1:]))
@@ -350,16 +359,9 @@ def test_compiled_split_rounds_equal_the_numpy_rounds(seed, monkeypatch):
         # Whole runs too, across corners, and a group of one point repeated (no line: it fails and is dropped).
         whole = [np.concatenate((a, b[b > a[-1]])) for a, b in zip(groups[:-1:3], groups[1::3])]
         tested = groups + whole + [np.repeat(groups[0][:1], 5)]
-        fast = split_inconsistent(points, tested, criteria)
-        with monkeypatch.context() as m:
-            _numpy_only(m)
-            slow = split_inconsistent(points, tested, criteria)
-        assert len(fast.items) == len(slow.items)
-        for a, b in zip(fast.items, slow.items):
-            np.testing.assert_array_equal(a, b)
-        for key in ("n_inconsistent", "n_splits", "split_after", "piece_ranges"):
-            assert fast.diagnostics[key] == slow.diagnostics[key], key
-        np.testing.assert_array_equal(fast.diagnostics["dropped_indices"], slow.diagnostics["dropped_indices"])
+        fast, slow = _with_and_without_kernels(monkeypatch, split_inconsistent, points, tested, criteria)
+        _assert_same_stage(fast, slow, keys=("n_inconsistent", "n_splits", "split_after", "piece_ranges"),
+                           array_keys=("dropped_indices",))
         splits += slow.diagnostics["n_splits"]
         kept_whole += len(slow.items) - slow.diagnostics["n_splits"] > 0
     assert splits > 0 and kept_whole > 0  # the scenes exercise both outcomes
@@ -382,11 +384,7 @@ def test_compiled_trim_lines_equal_the_numpy_path(seed, monkeypatch):
             _numpy_only(m)
             slow = _trim_lines(points, groups, criteria)
             plain = trim_ends(points, groups, criteria, keep=4)
-        assert len(fast.items) == len(slow.items)
-        for a, b in zip(fast.items, slow.items):
-            np.testing.assert_array_equal(a, b)
-        assert fast.diagnostics["n_trimmed"] == slow.diagnostics["n_trimmed"]
-        np.testing.assert_array_equal(fast.diagnostics["trimmed_indices"], slow.diagnostics["trimmed_indices"])
+        _assert_same_stage(fast, slow, keys=("n_trimmed",), array_keys=("trimmed_indices",))
         reverted += plain.diagnostics["n_trimmed"] - slow.diagnostics["n_trimmed"]
     assert reverted > 0  # the check gave some trims back
 
@@ -409,3 +407,20 @@ def test_compiled_corner_offsets_equal_numpy(monkeypatch):
     # A corner on its side's line has d of round-off: agreement to 1e-10 standard deviations.
     np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-10)
     assert np.isnan(fast[-1]) and np.all(np.isfinite(fast[:-1])) and np.any(fast[:-1] > 3.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_refine_rounds_equal_the_numpy_rounds(seed, monkeypatch):
+    from probseg.gating import EuclideanGate, MahalanobisGate
+    from probseg.postprocess import refine_ends
+
+    settings = ((SegmentCriteria(refine_ends=True), None), (SegmentCriteria(refine_ends=True, max_end_trim=2), None),
+                (SegmentCriteria(refine_ends=True, min_points=3), MahalanobisGate()),
+                (SegmentCriteria(refine_ends=True, max_invalid=0), EuclideanGate(0.03)))
+    moved = kept = 0
+    for (points, groups), (criteria, gate) in itertools.product(list(_cut_walls(seed)), settings):
+        fast, slow = _with_and_without_kernels(monkeypatch, refine_ends, points, groups, criteria, gate)
+        _assert_same_stage(fast, slow, keys=("n_refined",), array_keys=("refined_indices",))
+        moved += slow.diagnostics["n_refined"]
+        kept += len(groups) - slow.diagnostics["n_refined"]
+    assert moved > 0 and kept > 0  # the scenes exercise both outcomes

@@ -136,9 +136,7 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
 KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
-    ("random_polygons", "ransac-euclidean"),
     ("random_polygons", "split_ransac-euclidean"),
-    ("random_polygons", "hough_revote-euclidean"),
     ("random_polygons", "hough_neighbour-euclidean"),
     ("random_polygons", "em-euclidean"),
 }
@@ -545,3 +543,18 @@ def test_segment_covariances_are_calibrated_end_to_end(method):
     assert total.n_pairs > 300
     assert 0.92 <= total.coverage <= 0.98, (method, total.coverage, total.n_pairs)
     assert 1.6 <= total.mean_nees <= 2.5, (method, total.mean_nees)
+
+
+def test_the_end_refinement_runs_by_default_for_the_band_segmenters_only():
+    """``SegmentCriteria.refine_ends`` None: on for a segmenter whose ``refines_ends`` is True; a bool decides."""
+    from probseg.segmenters import segmenter_class
+
+    scans = [s for s, _ in scenes("random_polygons")[:40]]
+    for method in METHODS:
+        band = segmenter_class(method).refines_ends
+        assert band is (method != "split_merge")
+        for criteria, on in ((None, band), (SegmentCriteria(refine_ends=False), False),
+                             (SegmentCriteria(refine_ends=True), True)):
+            moved = sum(r.diagnostics["postprocess"]["refine_ends"]["n_refined"]
+                        for r in segment_many(scans, method, criteria=criteria, rng=np.random.default_rng(0)))
+            assert (moved > 0) is on, (method, criteria, moved)

@@ -69,10 +69,17 @@ class Segmenter(Protocol):
     filters_outliers : bool
         Whether the pipeline runs the §4.2 outlier filter before this
         segmenter by default (the thesis does for Split & Merge and EM).
+    refines_ends : bool
+        Whether the pipeline runs :func:`probseg.postprocess.refine_ends` on
+        this segmenter's groups when ``SegmentCriteria.refine_ends`` is None
+        (the default): True where a group is the points in a band around a
+        line, which ends where the band leaves the scan rather than where
+        the wall ends. A segmenter without the attribute counts as False.
     """
 
     name: ClassVar[str]
     filters_outliers: ClassVar[bool]
+    refines_ends: ClassVar[bool]
 
     def groups(self, points: ScanPoints, gate: Gate | None = None,
                rng: np.random.Generator | None = None) -> Grouping:

@@ -696,6 +696,7 @@ class EM:
 
     name: ClassVar[str] = "em"
     filters_outliers: ClassVar[bool] = True
+    refines_ends: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         if self.init not in INITS:

@@ -608,6 +608,7 @@ class HoughRevote(_HoughCommon):
 
     name: ClassVar[str] = "hough_revote"
     filters_outliers: ClassVar[bool] = False
+    refines_ends: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -866,6 +867,7 @@ class HoughNeighbour(_HoughCommon):
 
     name: ClassVar[str] = "hough_neighbour"
     filters_outliers: ClassVar[bool] = False
+    refines_ends: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         self._check_common()

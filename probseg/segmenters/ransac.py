@@ -515,6 +515,7 @@ class Ransac(_RansacCommon):
 
     name: ClassVar[str] = "ransac"
     filters_outliers: ClassVar[bool] = False
+    refines_ends: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         _check_common(self)
@@ -613,6 +614,7 @@ class SplitRansac(_RansacCommon):
 
     name: ClassVar[str] = "split_ransac"
     filters_outliers: ClassVar[bool] = False
+    refines_ends: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         _check_common(self)

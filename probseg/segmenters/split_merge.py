@@ -771,6 +771,8 @@ class SplitMerge:
 
     name: ClassVar[str] = "split_merge"
     filters_outliers: ClassVar[bool] = True
+    # Its groups end at split vertices, the points farthest from a chord.
+    refines_ends: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.split_threshold) and self.split_threshold > 0):
