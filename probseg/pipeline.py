@@ -244,13 +244,25 @@ def _default_criteria() -> Any:
     return SegmentCriteria()
 
 
-@functools.lru_cache(maxsize=8)
 def _refining(criteria: Any) -> Any:
-    # The criteria with refine_ends on, for a segmenter whose groups are
-    # bands (Segmenter.refines_ends); built once per criteria.
+    """The criteria with ``refine_ends`` on, for a segmenter whose groups are bands (``refines_ends``).
+
+    Built once per criteria (a replace validates again, about 20 µs), except
+    for criteria that hold an unhashable custom gate, which are built anew.
+    """
+    try:
+        return _refining_cached(criteria)
+    except TypeError:
+        return _with_refinement(criteria)
+
+
+def _with_refinement(criteria: Any) -> Any:
     import dataclasses
 
     return dataclasses.replace(criteria, refine_ends=True)
+
+
+_refining_cached = functools.lru_cache(maxsize=8)(_with_refinement)
 
 
 def _criteria(criteria: Any) -> Any:

@@ -558,3 +558,25 @@ def test_the_end_refinement_runs_by_default_for_the_band_segmenters_only():
             moved = sum(r.diagnostics["postprocess"]["refine_ends"]["n_refined"]
                         for r in segment_many(scans, method, criteria=criteria, rng=np.random.default_rng(0)))
             assert (moved > 0) is on, (method, criteria, moved)
+
+
+def test_the_end_refinement_takes_criteria_with_an_unhashable_custom_gate():
+    """The refined criteria are cached by value; a custom gate without a hash must still work."""
+    from dataclasses import dataclass
+
+    @dataclass  # eq without frozen: no __hash__
+    class BandGate:
+        threshold: float = 0.05
+        needs_variance: bool = False
+
+        def accept(self, residual, variance=None, dof=1, ranges=None):
+            r = np.asarray(residual, dtype=np.float64)
+            return (np.abs(r) if dof == 1 else np.linalg.norm(r, axis=-1)) <= self.threshold
+
+    scan = scenes("office")[0][0]
+    custom = segment(scan, "ransac", criteria=SegmentCriteria(merge_gate=BandGate()))
+    builtin = segment(scan, "ransac", criteria=SegmentCriteria(merge_gate=EuclideanGate(0.05)))
+    a, b = custom.diagnostics["postprocess"]["refine_ends"], builtin.diagnostics["postprocess"]["refine_ends"]
+    assert a["n_refined"] == b["n_refined"]
+    np.testing.assert_array_equal(a["refined_indices"], b["refined_indices"])
+    assert [s.indices.tolist() for s in custom.segments] == [s.indices.tolist() for s in builtin.segments]
