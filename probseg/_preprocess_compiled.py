@@ -119,6 +119,9 @@ def outlier_rounds(xy, polar, cov, kind, threshold, per_metre, m2, limit, cos_in
     # them, used or not: a value the kernel cannot judge sends the caller to
     # numpy here too.
     table = np.zeros((5, n), dtype=np.bool_)
+    # Written out for each lag: as one loop over the two lags the Euclidean
+    # filter took 19 instead of 12 us per csail scan (the constant offsets
+    # let numba compile each loop tighter).
     for k in range(n - 1):
         v = pair_test(xy, polar, cov, k, k + 1, kind, threshold, per_metre, m2, limit, cos_incidence)
         if v == CANNOT_JUDGE:
