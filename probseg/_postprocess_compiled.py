@@ -9,8 +9,9 @@ array calls. The ``trim`` kernel runs the same rounds for one group at a time
 same order, the same leave-one-out statistic of
 :func:`probseg.postprocess._end_tests`, written out for one end.
 
-Four more pieces that several stages ask for a few times a scan have
-kernels: the consistency statistic of
+The segments' endpoints (``segment_ends``: each group's extreme members
+along its line, projected onto it, §6.4) have a kernel too. Four more pieces
+that several stages ask for a few times a scan have kernels: the consistency statistic of
 :func:`probseg.postprocess._residual_sums` (each group's residuals about its
 TLS line over their variances), the batched TLS fits with covariances of
 :func:`probseg.postprocess._fit_many`, the gap test between adjacent
@@ -772,6 +773,40 @@ def refine_rounds(xy, c4, ranges, bearings, beams, flat, bounds, min_points, max
     return lo, hi, removed[:n_removed].copy(), n_moved, OK
 
 
+@njit
+def segment_ends(xy, beams, flat, bounds, c, s, rho, extreme):
+    # postprocess._endpoints: each group's end members (with extreme, the
+    # first of the smallest and the last of the largest position along the
+    # line, as a stable sort by that position gives them; else its first and
+    # last member), the one earlier in beam order first, projected onto the
+    # group's line (normal (c, s), offset rho).
+    G = bounds.size - 1
+    first = np.empty((G, 2))
+    last = np.empty((G, 2))
+    for g in range(G):
+        a, b = bounds[g], bounds[g + 1]
+        lo, hi = a, b - 1
+        if extreme:
+            dx, dy = -s[g], c[g]
+            t_lo = t_hi = xy[flat[a], 0] * dx + xy[flat[a], 1] * dy
+            hi = a
+            for q in range(a + 1, b):
+                t = xy[flat[q], 0] * dx + xy[flat[q], 1] * dy
+                if t < t_lo:
+                    lo, t_lo = q, t
+                if t >= t_hi:
+                    hi, t_hi = q, t
+        p, r = flat[lo], flat[hi]
+        if beams[p] > beams[r]:
+            p, r = r, p
+        for out, m in ((first, p), (last, r)):
+            x, y = xy[m, 0], xy[m, 1]
+            d = x * c[g] + y * s[g] - rho[g]
+            out[g, 0] = x - d * c[g]
+            out[g, 1] = y - d * s[g]
+    return first, last
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 @njit
 def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre, m2, limit, cos_incidence,
@@ -852,4 +887,4 @@ def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps
 
 KERNELS = {"corner_offsets": corner_offsets, "trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
            "union_test": union_test, "merge_rounds": merge_rounds, "refine_rounds": refine_rounds,
-           "split_rounds": split_rounds}
+           "split_rounds": split_rounds, "segment_ends": segment_ends}

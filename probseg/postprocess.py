@@ -1916,10 +1916,16 @@ def acquire_endpoints(
 def _endpoints(points: ScanPoints, fitted: Sequence[FittedGroup], flat: np.ndarray, bounds: np.ndarray,
                extreme_search: bool) -> tuple[Segment, ...]:
     """:func:`acquire_endpoints` on members already located (see :func:`_flatten`)."""
-    sizes = np.diff(bounds)
-    gid = np.repeat(np.arange(len(fitted)), sizes)
     theta = np.array([g.line.theta for g in fitted])
     rho = np.array([g.line.rho for g in fitted])
+    kernels = _compiled.kernels("postprocess")
+    if kernels is not None and not np.any(bounds[1:] == bounds[:-1]):
+        a, b = kernels["segment_ends"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.indices),
+                                       np.ascontiguousarray(flat, dtype=np.intp), bounds, np.cos(theta),
+                                       np.sin(theta), rho, bool(extreme_search))
+        return tuple(Segment(g.line, a[k], b[k], np.asarray(g.indices)) for k, g in enumerate(fitted))
+    sizes = np.diff(bounds)
+    gid = np.repeat(np.arange(len(fitted)), sizes)
     normal = np.column_stack((np.cos(theta), np.sin(theta)))
     direction = np.column_stack((-normal[:, 1], normal[:, 0]))
     starts = bounds[:-1]

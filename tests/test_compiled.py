@@ -424,3 +424,18 @@ def test_compiled_refine_rounds_equal_the_numpy_rounds(seed, monkeypatch):
         moved += slow.diagnostics["n_refined"]
         kept += len(groups) - slow.diagnostics["n_refined"]
     assert moved > 0 and kept > 0  # the scenes exercise both outcomes
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_segment_ends_equal_numpy(seed, monkeypatch):
+    from probseg.postprocess import _endpoints, _fit_located, _flatten
+
+    for points, groups in _cut_walls(seed):
+        flat, bounds = _flatten(points, groups)
+        fitted = _fit_located(points, flat, bounds, "tls")
+        for extreme in (True, False):
+            fast, slow = _with_and_without_kernels(monkeypatch, _endpoints, points, fitted, flat, bounds, extreme)
+            assert len(fast) == len(slow) == len(fitted)
+            for a, b in zip(fast, slow):
+                np.testing.assert_array_equal(a.indices, b.indices)
+                np.testing.assert_allclose(np.r_[a.start, a.end], np.r_[b.start, b.end], rtol=1e-15, atol=1e-15)
