@@ -10,13 +10,13 @@ Every segmenter hands its point groups to the same chain of small stages:
 3. :func:`drop_small` drops groups with fewer than ``min_points`` (§6.1);
 4. :func:`split_inconsistent` splits a group whose residuals its points'
    covariances cannot explain, and :func:`merge_consistent` joins
-   neighbours that one line explains, and :func:`refine_ends` moves a
-   group's end to where it and the points beyond fit two lines best
-   (beyond the thesis);
+   neighbours that one line explains (beyond the thesis);
 5. :func:`fit_groups` fits each group's line with its covariance, by total
    least squares or the EIF (§6.2);
 6. :func:`resolve_overlaps` merges, cuts or erases groups whose beam-index
-   ranges overlap (§6.3);
+   ranges overlap (§6.3), and :func:`refine_ends` then moves a group's end
+   to where it and the points beyond fit two lines best, and fits the
+   groups it changed again (beyond the thesis);
 7. :func:`acquire_endpoints` turns each fitted group into a segment whose
    endpoints are the projections of its extreme members (§6.4), and
    :func:`close_corners` ends the two sides of an assigned corner at their
@@ -2057,7 +2057,8 @@ def postprocess(
 
     Runs :func:`split_gaps`, :func:`assign_corners`, :func:`trim_ends`,
     :func:`drop_small`, :func:`split_inconsistent`, :func:`merge_consistent`,
-    :func:`fit_groups`, :func:`resolve_overlaps`, :func:`acquire_endpoints`,
+    :func:`fit_groups`, :func:`resolve_overlaps`, :func:`refine_ends` (with
+    the fits of the groups it changed), :func:`acquire_endpoints`,
     :func:`close_corners` and :func:`check_length` in that order.
 
     Parameters
@@ -2105,14 +2106,19 @@ def postprocess(
         # A union can end in the few points of a door jamb that its smaller
         # side carried in: the end test again, on the unions only.
         ends, joined, _ = _trim_made(points, joined, joined.diagnostics["merged_ranges"], ends, criteria)
-    refined = _refine_ends(points, list(joined.items), criteria, gate)
-    if refined.diagnostics["n_refined"]:
-        joined = StageResult(refined.items, joined.diagnostics)
     # Locate the members once for the fits and, when the overlap stage changed
     # nothing, for the endpoints too.
     flat, bounds = _flatten(points, joined.items)
     fitted = _fit_located(points, flat, bounds, fit)
     overlaps = resolve_overlaps(points, fitted, criteria, gate, fit)
+    # The end refinement after the overlaps: on groups that overlap (Hough by
+    # neighbourship's copies of one wall) the points beyond an end are often
+    # the same wall's, held by a copy, and a trim there left short pieces
+    # between the copies (corridor FP 0.000 -> 0.038 when it ran before).
+    refined = _refine_ends(points, [g.indices for g in overlaps.items], criteria, gate)
+    if refined.diagnostics["n_refined"]:
+        r_flat, r_bounds = _flatten(points, refined.items)
+        overlaps = StageResult(_fit_located(points, r_flat, r_bounds, fit), overlaps.diagnostics)
     if len(overlaps.items) == len(fitted) and all(a is b for a, b in zip(overlaps.items, fitted)):
         segments = _endpoints(points, overlaps.items, flat, bounds, criteria.extreme_search) if fitted else ()
     else:
