@@ -217,7 +217,11 @@ def test_revote_stricter_and_range_relative_gates_and_config():
 @pytest.mark.parametrize("connectivity", [4, 8])
 def test_neighbour_recovers_room_walls(gate, connectivity):
     pts, wid = scan_points(ROOM, np.random.default_rng(1))
-    g = HoughNeighbour(connectivity=connectivity, r_max=8.1).groups(pts, gate)
+    # §7.4.2's threshold: at the default 7, 4-neighbourship also keeps small
+    # clusters near the corners whose groups run a few points past them (the
+    # shared postprocessing's end stages take those off, not the segmenter).
+    seg = HoughNeighbour(connectivity=connectivity, vote_threshold=10, r_max=8.1)
+    g = seg.groups(pts, gate)
     assert_sorted_groups(g)
     assert_runs_pure(g, pts, wid)
     for wall, truth in ROOM_LINES.items():
@@ -229,9 +233,10 @@ def test_neighbour_recovers_room_walls(gate, connectivity):
     assert d["accumulator"].shape == (324, 180)
     assert d["labels"].shape == d["accumulator"].shape
     assert d["n_clusters"] == len(d["maxima"]["votes"]) == d["labels"].max()
-    assert np.all(d["maxima"]["votes"] >= 10)
+    assert np.all(d["maxima"]["votes"] >= seg.vote_threshold)
     assert np.all(np.diff(d["maxima"]["votes"]) <= 0)
-    assert len(g.groups) + d["discarded_candidates"] + d["degenerate_groups"] == d["n_clusters"]
+    assert (len(g.groups) + d["discarded_candidates"] + d["duplicate_candidates"] + d["degenerate_groups"]
+            == d["n_clusters"])
     # Each maximum is the largest cell of its cluster.
     for (r, k), v in zip(d["maxima"]["cells"], d["maxima"]["votes"]):
         assert d["accumulator"][r, k] == v == d["accumulator"][d["labels"] == d["labels"][r, k]].max()
@@ -259,9 +264,14 @@ def test_neighbour_theta_wraparound_merges_the_two_edges():
     assert big_w.sum() == 1 and big_p.sum() == 2
     cells = plain.diagnostics["maxima"]["cells"][big_p]
     assert sorted(cells[:, 1] // 90) == [0, 1]  # one maximum near each edge
-    # Both of the plain maxima refit to the whole wall: a duplicate candidate.
+    # Both of the plain maxima refit to the whole wall: a repeated point set,
+    # handed over once unless drop_repeats is off.
     whole = [g for g in plain.groups if np.array_equal(g.indices, pts.indices)]
-    assert len(whole) >= 2
+    assert len(whole) == 1 and plain.diagnostics["duplicate_candidates"] >= 1
+    kept = HoughNeighbour(wrap_theta=False, drop_repeats=False).groups(pts)
+    assert kept.diagnostics["duplicate_candidates"] == 0
+    whole += [g for g in kept.groups if np.array_equal(g.indices, pts.indices)]
+    assert len(whole) >= 3
     for g in whole:
         assert abs(g.line.rho - 2.925) < 0.005 and abs(angle_difference(g.line.theta, np.pi / 2)) < 0.002
 
@@ -296,7 +306,12 @@ def test_one_spot_collinear_and_duplicates(seg):
     pts = ScanPoints.from_polar(r, np.zeros(12), SICK_LMS200.polar_covariances(r))
     for gate in GATES:
         g = seg.groups(pts, gate)
-        assert g.groups == () and g.diagnostics["degenerate_groups"] == 1
+        # One ridge along the spot's sinusoid: one cluster with 8-neighbourship,
+        # many with 4 (the default), and every one of them degenerate.
+        d = g.diagnostics
+        assert g.groups == () and d["degenerate_groups"] >= 1
+        if isinstance(seg, HoughNeighbour):
+            assert d["degenerate_groups"] + d["duplicate_candidates"] + d["discarded_candidates"] == d["n_clusters"]
     # Exactly collinear points, every point twice (duplicates): one group with all of them.
     x = np.repeat(np.linspace(1.0, 3.0, 15), 2)
     y = np.full_like(x, 1.23)

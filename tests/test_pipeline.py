@@ -136,8 +136,6 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
 KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
-    ("random_polygons", "split_ransac-euclidean"),
-    ("random_polygons", "hough_neighbour-euclidean"),
     ("random_polygons", "em-euclidean"),
 }
 
@@ -580,14 +578,3 @@ def test_the_end_refinement_takes_criteria_with_an_unhashable_custom_gate():
     assert a["n_refined"] == b["n_refined"]
     np.testing.assert_array_equal(a["refined_indices"], b["refined_indices"])
     assert [s.indices.tolist() for s in custom.segments] == [s.indices.tolist() for s in builtin.segments]
-
-
-@pytest.mark.parametrize("world", WORLDS)
-def test_split_ransac_with_runs_and_ten_failures_meets_the_acceptance_figures(world):
-    """The configuration docs/segmenters-split-merge-ransac.md names for RANSAC with split (not its default)."""
-    pairs = scenes(world)
-    results = list(segment_many([s for s, _ in pairs], "split_ransac", rng=np.random.default_rng(0),
-                                connected=True, max_trials=10))
-    tp, fp, walls, extracted = truth_rates(results, [t for _, t in pairs])
-    assert walls > 0 and extracted > 0
-    assert tp >= MIN_TP_RATE and fp <= MAX_FP_RATE, (world, tp, fp)

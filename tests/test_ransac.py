@@ -42,7 +42,8 @@ def test_trials_examples():
     assert ransac_max_failures(0.95, 0.5) == 11  # "at least 11 attempts"
     assert ransac_max_failures(0.9, 0.8) == 3  # §8.1
     assert ransac_max_failures(0.8, 0.2) == 40  # §7.3.1
-    assert Ransac().max_failures == 40 and SplitRansac().max_failures == 3
+    assert Ransac().max_failures == 40 and SplitRansac(max_trials=None).max_failures == 3
+    assert SplitRansac().max_failures == 10  # not the thesis's k: see SplitRansac.max_trials
     assert Ransac(max_trials=7).max_failures == 7
 
 

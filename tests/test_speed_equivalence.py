@@ -61,8 +61,10 @@ from probseg.postprocess import SegmentCriteria
 REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assign_corners=False,
                                      drop_duplicates=False)
 REFERENCE_PARAMS = {"split_merge": {"two_line_test": False},
-                    "ransac": {"pair_window": None, "connected": False}, "split_ransac": {"pair_window": None},
+                    "ransac": {"pair_window": None, "connected": False},
+                    "split_ransac": {"pair_window": None, "connected": False, "max_trials": None},
                     "hough_revote": {"connected": False},
+                    "hough_neighbour": {"vote_threshold": 10, "connectivity": 8, "drop_repeats": False},
                     "em": {"conv_diff": 0.01, "ep_mean_points": None}}
 
 DATA = Path(__file__).resolve().parent / "data"

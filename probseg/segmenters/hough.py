@@ -500,6 +500,27 @@ def _one_spot_each(points: ScanPoints, sets: list[np.ndarray]) -> list[bool]:
     return np.logical_and.reduceat(same, starts).tolist()
 
 
+def _distinct_point_sets(ids: list[int], sets: list[np.ndarray]) -> tuple[list[int], int]:
+    """``ids`` without those whose point set equals an earlier one's, and how many went.
+
+    Neighbouring clusters of one wall, and the many small clusters along the
+    ridge of a compact blob's sinusoid, often gather the very same points
+    (csail: 157 candidates a scan, 61 distinct sets). A repeat's line
+    hypothesis differs but nothing downstream uses it: the shared
+    postprocessing refits every group and drops repeated pieces
+    (:func:`probseg.postprocess._drop_duplicates`), so dropping them here
+    changes no segment and saves their bookkeeping.
+    """
+    seen: set[bytes] = set()
+    out = []
+    for g, members in zip(ids, sets):
+        key = members.tobytes()
+        if key not in seen:
+            seen.add(key)
+            out.append(g)
+    return out, len(ids) - len(out)
+
+
 def _finish(points: ScanPoints, members: list[np.ndarray], lines: list[Line],
             diagnostics: dict[str, Any]) -> Grouping:
     groups = [PointGroup(indices=np.sort(points.indices[m]), line=line) for m, line in zip(members, lines)]
@@ -719,7 +740,8 @@ class HoughRevote(_HoughCommon):
         status, members, bounds, params, refitted, cells, votes, n_groups, n_votes, n_suppressed, n_degenerate = out
         if status != _compiled.OK:
             return None
-        groups, lines = _kernel_groups(members, bounds, params, refitted, n_groups, cell_cov)
+        extracted = _kernel_groups(members, bounds, params, refitted, n_groups, cell_cov)
+        groups, lines = [g for g, _ in extracted], [line for _, line in extracted]
         cell_list = [(int(i), int(j)) for i, j in cells[:n_groups].tolist()]
         return groups, lines, cell_list, votes[:n_groups].tolist(), int(n_votes), int(n_suppressed), int(n_degenerate)
 
@@ -732,16 +754,18 @@ def _kernel_points(points: ScanPoints) -> tuple[np.ndarray, ...]:
 
 
 def _kernel_groups(members: np.ndarray, bounds: np.ndarray, params: np.ndarray, refitted: np.ndarray,
-                   n_groups: int, cell_cov: np.ndarray) -> tuple[list[np.ndarray], list[Line]]:
-    """A kernel's point sets and their line hypotheses (:func:`_hypothesis_line`)."""
-    b = bounds[:n_groups + 1].tolist()
-    groups = [members[lo:hi].copy() for lo, hi in zip(b[:-1], b[1:])]
-    lines = []
-    for g in range(n_groups):
+                   groups: int | list[int], cell_cov: np.ndarray) -> list[tuple[np.ndarray, Line]]:
+    """A kernel's point sets and their line hypotheses (:func:`_hypothesis_line`).
+
+    ``groups``: the first that many groups, or the listed ones.
+    """
+    b = bounds.tolist()
+    out = []
+    for g in (range(groups) if isinstance(groups, int) else groups):
         r, t, p11, p12, p22 = params[g].tolist()
         c = np.array([[p11, p12], [p12, p22]]) if refitted[g] else cell_cov
-        lines.append(_hypothesis_line(r, t, c, bool(refitted[g])))
-    return groups, lines
+        out.append((members[b[g]:b[g + 1]].copy(), _hypothesis_line(r, t, c, bool(refitted[g]))))
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -824,10 +848,30 @@ class HoughNeighbour(_HoughCommon):
         Largest ``|rho|``, m; ``None`` covers the scan's farthest point (see
         :class:`HoughRevote`).
     vote_threshold : int
-        Cells with fewer votes are dropped before clustering (§7.4.2: 10).
+        Cells with fewer votes are dropped before clustering. The default, 7,
+        is the lowest of §7.4.2's Fig. 45 thresholds (7, 10, 13) and the
+        number threshold of its Hough by revoting; §7.4.2's Hough by
+        neighbourship uses 10, which "makes our results worse, but is
+        necessary to find separate clusters at all": it ignores every line
+        of fewer than 10 points, and with noise spreading a wall's votes over
+        two ``rho`` cells, most walls of 10 to 19 hits (random polygons: 203
+        of the 323 walls missed in 80 scans were never a candidate).
+        4-neighbourship (the default) separates the clusters at 7.
     connectivity : {4, 8}
-        4: direct neighbours only (one ``rho`` OR one ``theta`` step); 8: also
-        the diagonal, indirect neighbours (§7.4.2 makes this a switch).
+        4 (the default): direct neighbours only (one ``rho`` OR one
+        ``theta`` step); 8: also the diagonal, indirect neighbours (§7.4.2
+        makes this a switch and does not say which its figures use). With 8
+        a diagonal bridge of cells joins the clusters of two walls at a
+        corner, and the weaker wall loses its candidate. Measured (issue #4
+        acceptance, TP / FP, Euclidean gate), 8 and 10 votes → 4 and 7:
+        random polygons 0.700 / 0.091 → 0.918 / 0.088 (seeds 4-6: 0.686 /
+        0.103, 0.671 / 0.092, 0.673 / 0.109 → 0.904 / 0.095, 0.902 / 0.092,
+        0.902 / 0.096), corridor 0.957 / 0.000 → 0.978 / 0.028; on the first
+        60 scans of aces / csail / intel / freiburg-079 ray coverage 0.363 /
+        0.711 / 0.612 / 0.601 → 0.460 / 0.762 / 0.677 / 0.667, ray RMSE
+        0.043 / 0.751 / 0.035 / 0.179 → 0.089 / 0.787 / 0.058 / 0.181 m (more
+        short segments, in clutter too). ``HoughNeighbour(vote_threshold=10,
+        connectivity=8)`` is §7.4.2 with either switch.
     wrap_theta : bool
         Also treat cells at ``theta = pi/2`` and ``-pi/2 + delta_theta`` as
         neighbours, with ``rho`` mirrored, because they describe nearly the
@@ -852,18 +896,27 @@ class HoughNeighbour(_HoughCommon):
         Max. Number of Invalids (§8.1: 2). Only used to choose the points of
         a refit: its longest run of points at most ``max_invalids + 1``
         beams apart.
+    drop_repeats : bool
+        Hand over each distinct point set once, with the line of the most
+        voted maximum that gathered it (:func:`_distinct_point_sets`). Not in
+        the thesis, which hands every candidate to the postprocessing; the
+        default postprocessing drops the repeats anyway
+        (``SegmentCriteria.drop_duplicates``), so the segments are the same,
+        0.5-0.7 ms a csail scan sooner (157 candidates, 61 distinct sets).
+        ``False`` keeps them.
     """
 
     rho_step: float = 0.05
     theta_step: float = float(np.deg2rad(1.0))
     r_max: float | None = None
-    vote_threshold: int = 10
-    connectivity: int = 8
+    vote_threshold: int = 7
+    connectivity: int = 4
     wrap_theta: bool = True
     max_distance: float | None = None
     min_points: int = 5
     refits: int = 3
     max_invalids: int = 2
+    drop_repeats: bool = True
 
     name: ClassVar[str] = "hough_neighbour"
     filters_outliers: ClassVar[bool] = False
@@ -877,14 +930,18 @@ class HoughNeighbour(_HoughCommon):
             raise ConfigError(f"vote_threshold must be a positive integer, got {self.vote_threshold!r}")
 
     def _extract_cells(self, points: ScanPoints, gate: Gate, trusted: bool, grid: HoughGrid, flat: np.ndarray,
-                       cells: list[tuple[int, int]]) -> list[tuple[np.ndarray, Line]]:
-        """Every cluster maximum's points and line, compiled or by :func:`_extract_many`.
+                       cells: list[tuple[int, int]]) -> tuple[list[int], list[tuple[np.ndarray, Line]], int]:
+        """Every cluster maximum's point count, and the points and line of those that make a group.
 
-        The kernel is in :mod:`probseg.segmenters._hough_compiled`.
-
-        The numpy version runs for other gates, for points that did not pass
-        the fits' input checks, and where the kernel met a value it cannot
-        judge (it then raises the error that names it).
+        Returns the number of points each maximum gathered, the (points,
+        line) of the maxima with at least ``min_points`` of them (with
+        ``drop_repeats``, each point set once: :func:`_distinct_point_sets`),
+        and how many repeats went. Compiled
+        (:mod:`probseg.segmenters._hough_compiled`) or by
+        :func:`_extract_many`: the numpy version runs for other gates, for
+        points that did not pass the fits' input checks, and where the
+        kernel met a value it cannot judge (it then raises the error that
+        names it).
         """
         k = _compiled.kernels("hough")
         kernel_gate = _compiled.gate_parameters(gate)
@@ -896,10 +953,20 @@ class HoughNeighbour(_HoughCommon):
                 float(cell_cov[0, 0]), float(cell_cov[1, 1]), int(self.refits), int(self.max_invalids + 1),
                 *kernel_gate, _TLS_EPS)
             if status == _compiled.OK:
-                return list(zip(*_kernel_groups(members, bounds, params, refitted, len(cells), cell_cov)))
+                b = bounds[:len(cells) + 1].tolist()
+                n_found = [hi - lo for lo, hi in zip(b[:-1], b[1:])]
+                keep = [g for g, size in enumerate(n_found) if size >= self.min_points]
+                slices = [members[b[g]:b[g + 1]] for g in keep]
+                keep, duplicates = _distinct_point_sets(keep, slices) if self.drop_repeats else (keep, 0)
+                return n_found, _kernel_groups(members, bounds, params, refitted, keep, cell_cov), duplicates
         n_theta = grid.shape[1]
         voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]
-        return _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1, trusted)
+        extracted = _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1, trusted)
+        n_found = [int(found.size) for found, _ in extracted]
+        keep = [g for g, size in enumerate(n_found) if size >= self.min_points]
+        keep, duplicates = (_distinct_point_sets(keep, [extracted[g][0] for g in keep]) if self.drop_repeats
+                            else (keep, 0))
+        return n_found, [extracted[g] for g in keep], duplicates
 
     def groups(self, points: ScanPoints, gate: Gate | None = None, rng: Any = None) -> Grouping:
         """Group the points around the local maxima of one accumulator.
@@ -913,7 +980,9 @@ class HoughNeighbour(_HoughCommon):
             label per cell, 0 = below threshold), ``n_clusters``, ``maxima``
             (``cells``, ``lines``, ``votes`` of every cluster maximum, by
             decreasing votes), ``discarded_candidates`` (maxima whose point
-            set was below ``min_points``), ``degenerate_groups`` (point sets
+            set was below ``min_points``), ``duplicate_candidates`` (maxima
+            whose point set an earlier maximum gathered already; one group
+            for both), ``degenerate_groups`` (point sets
             all at one spot), ``points_beyond_r_max``,
             ``unassigned`` and ``n_unassigned``.
         """
@@ -943,10 +1012,8 @@ class HoughNeighbour(_HoughCommon):
         members: list[np.ndarray] = []
         lines: list[Line] = []
         degenerate = 0
-        extracted = self._extract_cells(points, gate, trusted, grid, flat, cells)
-        n_found = [int(found.size) for found, _ in extracted]
-        large = [(found, line) for found, line in extracted if found.size >= self.min_points]
-        discarded = len(extracted) - len(large)
+        n_found, large, duplicates = self._extract_cells(points, gate, trusted, grid, flat, cells)
+        discarded = sum(size < self.min_points for size in n_found)
         for (found, line), one_spot in zip(large, _one_spot_each(points, [found for found, _ in large])):
             if one_spot:
                 degenerate += 1
@@ -955,5 +1022,6 @@ class HoughNeighbour(_HoughCommon):
             lines.append(line)
         diagnostics["maxima"] = _maxima_arrays(cells, votes, n_found, grid)
         diagnostics["discarded_candidates"] = discarded
+        diagnostics["duplicate_candidates"] = duplicates
         diagnostics["degenerate_groups"] = degenerate
         return _finish(points, members, lines, diagnostics)

@@ -569,17 +569,32 @@ class SplitRansac(_RansacCommon):
 
     Parameters
     ----------
-    dist_eps, min_points, max_trials, pair_window, refit, batch_size
+    dist_eps, min_points, pair_window, refit, batch_size
         As :class:`Ransac`.
     connected : bool
-        As :class:`Ransac`, but off by default, as in the thesis: the coarse
-        split already keeps a consensus set inside one stretch of the scan,
-        and with the k = 3 failures of ``omega = 0.8`` the run rule ends the
-        search in a cluttered coarse group early (office TP 0.983 -> 0.846,
-        while the random polygons' FP went 0.167 -> 0.108 and TP 0.782 ->
-        0.757).
+        As :class:`Ransac`, and on by default as there (not the thesis): the
+        thesis's consensus set takes every inlier of a coarse group, also
+        where the band only crosses other walls, and the shared
+        postprocessing drops those points as small pieces (random polygons,
+        80 scans: 107 of 231 missed walls lost their points so).
+    max_trials : int, optional
+        Consecutive failed trials that end the search in a coarse group;
+        ``None`` uses ``k = ceil(eq. 48)`` of ``omega`` and ``z``, the
+        thesis's k = 3. The default is 10, not the thesis's: ω = 0.8
+        presumes a coarse group is mostly one wall, which a 2 m coarse split
+        does not make so, and under the run rule a trial fails whenever its
+        longest run is short, so that 3 such failures end the search early
+        (run rule with k = 3: office TP 0.846, random polygons 0.767). 10 is
+        eq. 48's k for ω ≈ 0.46 at z = 0.9. Measured (issue #4 acceptance,
+        TP / FP, Euclidean gate), thesis rule with k = 3 → runs with 10
+        failures: random polygons 0.809 / 0.119 → 0.921 / 0.074, office
+        0.983 / 0.022 → 0.991 / 0.000, laboratory TP 0.957 → 0.992; on the
+        first 60 scans of aces / csail / intel / freiburg-079 the ray RMSE
+        0.052 / 0.449 / 0.040 / 0.067 → 0.018 / 0.167 / 0.010 / 0.047 m, and
+        0.2 ms a csail scan faster. ``SplitRansac(connected=False,
+        max_trials=None)`` is §7.3.1 / §8.1.
     omega, z : float
-        §8.1: 0.8 and 0.9, giving k = 3.
+        §8.1: 0.8 and 0.9, giving k = 3 (used with ``max_trials=None``).
     split_threshold : float
         Max. split point-line distance of the coarse split, m (§8.1: 2).
     coarse_gate : Gate, optional
@@ -605,10 +620,10 @@ class SplitRansac(_RansacCommon):
     z: float = 0.9
     min_points: int = 5
     split_threshold: float = 2.0
-    max_trials: int | None = None
+    max_trials: int | None = 10
     pair_window: int | None = 10
     refit: bool = False
-    connected: bool = False
+    connected: bool = True
     batch_size: int = 4
     coarse_gate: Gate | None = None
 
