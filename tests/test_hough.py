@@ -442,3 +442,28 @@ def test_compiled_vote_equals_numpy_on_edges_and_beyond_r_max():
     np.testing.assert_array_equal(flat, expected)
     np.testing.assert_array_equal(acc, _count(expected, grid.shape[0] * grid.shape[1]))
     assert (flat < 0).any()
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_cluster_maxima_compiled_equal_numpy(connectivity):
+    """The cluster maxima (first cell of the top votes, by decreasing votes) with and without the kernel."""
+    from probseg import _compiled
+    from probseg.segmenters.hough import _accumulator_clusters, _cluster_maxima
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        # Few distinct vote values, so that ties within and between clusters are common.
+        acc = rng.integers(0, 6, size=(40, 30)).astype(np.int32) * rng.integers(0, 2, size=(40, 30))
+        labels, count = _accumulator_clusters(acc, 4, connectivity, bool(trial % 2))
+        fast = _cluster_maxima(acc, labels, count)
+        with _compiled.numpy_paths():
+            slow = _cluster_maxima(acc, labels, count)
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+        assert fast[0].size == count
+        # Each is its cluster's largest cell, and the first such in row-major order.
+        flat_labels, flat_acc = labels.ravel(), acc.ravel()
+        for cell, votes in zip(fast[0].tolist(), fast[1].tolist()):
+            mine = flat_labels == flat_labels[cell]
+            assert votes == flat_acc[cell] == flat_acc[mine].max()
+            assert cell == int(np.flatnonzero(mine & (flat_acc == votes))[0])
+        assert np.all(np.diff(fast[1]) <= 0)

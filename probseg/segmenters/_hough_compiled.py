@@ -477,6 +477,24 @@ def cluster_labels(acc, n_rho, n_theta, threshold, eight, wrap):
     return labels, count
 
 
+@njit
+def cluster_maxima(acc, labels, count):
+    # hough._cluster_maxima: the first cell of the highest votes of each
+    # label in row-major order, then the labels by decreasing votes (ties
+    # in row-major order, a stable sort of the positions).
+    best = np.full(count + 1, -1, dtype=np.intp)
+    votes = np.zeros(count + 1, dtype=np.intp)
+    for c in range(labels.size):
+        lab = labels[c]
+        if lab != 0 and (best[lab] < 0 or acc[c] > votes[lab]):
+            best[lab] = c
+            votes[lab] = acc[c]
+    cells, v = best[1:], votes[1:]
+    key = np.argsort(cells)
+    order = key[np.argsort(-v[key], kind="mergesort")]
+    return cells[order].copy(), v[order].copy()
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 KERNELS = {"revote": revote, "tls": tls, "extract_cells": extract_cells, "vote": vote,
-           "cluster_labels": cluster_labels}
+           "cluster_labels": cluster_labels, "cluster_maxima": cluster_maxima}

@@ -791,6 +791,29 @@ def _accumulator_clusters(acc: np.ndarray, vote_threshold: int, connectivity: in
     return _cluster_labels(acc >= vote_threshold, connectivity, wrap_theta)
 
 
+def _cluster_maxima(acc: np.ndarray, labels: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each cluster's maximum cell (row-major position, the first on ties) and votes, by decreasing votes.
+
+    Equal votes keep row-major order. Compiled where numba is available
+    (``cluster_maxima``: one pass over the cells, where ``np.flatnonzero``
+    of the labels alone cost 0.17 ms on a csail accumulator of 2 x 10^5
+    cells).
+    """
+    if not count:
+        return np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
+    k = _compiled.kernels("hough")
+    if k is not None:
+        return k["cluster_maxima"](np.ascontiguousarray(acc).ravel(), np.ascontiguousarray(labels).ravel(),
+                                   int(count))
+    where = np.flatnonzero(labels.ravel())
+    lab = labels.ravel()[where]
+    v = acc.ravel()[where]
+    order = np.lexsort((where, -v, lab))
+    first = order[np.r_[True, lab[order][1:] != lab[order][:-1]]]
+    first = first[np.lexsort((where[first], -v[first]))]
+    return where[first].astype(np.intp), v[first].astype(np.intp)
+
+
 def _cluster_labels(mask: np.ndarray, connectivity: int, wrap_theta: bool) -> tuple[np.ndarray, int]:
     """Connected components of the accumulator mask, optionally across ``theta = ±pi/2``.
 
@@ -996,19 +1019,9 @@ class HoughNeighbour(_HoughCommon):
         labels, count = _accumulator_clusters(acc, self.vote_threshold, self.connectivity, self.wrap_theta)
         diagnostics["labels"] = labels
         diagnostics["n_clusters"] = count
-        cells: list[tuple[int, int]] = []
-        votes: list[int] = []
-        if count:
-            # Each cluster's maximum (first cell in row-major order on ties),
-            # then the clusters by decreasing votes.
-            where = np.flatnonzero(labels.ravel())
-            lab = labels.ravel()[where]
-            v = acc.ravel()[where]
-            order = np.lexsort((where, -v, lab))
-            first = order[np.r_[True, lab[order][1:] != lab[order][:-1]]]
-            first = first[np.lexsort((where[first], -v[first]))]
-            cells = [divmod(int(f), n_theta) for f in where[first]]
-            votes = [int(x) for x in v[first]]
+        where, v = _cluster_maxima(acc, labels, count)
+        cells = [divmod(f, n_theta) for f in where.tolist()]
+        votes = v.tolist()
         members: list[np.ndarray] = []
         lines: list[Line] = []
         degenerate = 0
