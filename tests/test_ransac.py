@@ -42,8 +42,8 @@ def test_trials_examples():
     assert ransac_max_failures(0.95, 0.5) == 11  # "at least 11 attempts"
     assert ransac_max_failures(0.9, 0.8) == 3  # §8.1
     assert ransac_max_failures(0.8, 0.2) == 40  # §7.3.1
-    assert Ransac().max_failures == 40 and SplitRansac(max_trials=None).max_failures == 3
-    assert SplitRansac().max_failures == 10  # not the thesis's k: see SplitRansac.max_trials
+    assert Ransac().max_failures == 40 and SplitRansac(omega=0.8).max_failures == 3
+    assert SplitRansac().max_failures == 9  # not §8.1's omega: see SplitRansac
     assert Ransac(max_trials=7).max_failures == 7
 
 
@@ -72,9 +72,10 @@ def test_registry_and_class_attributes():
     assert Ransac.name == "ransac" and SplitRansac.name == "split_ransac"
     assert Ransac.filters_outliers is False and SplitRansac.filters_outliers is False
     assert Ransac().default_gate() == EuclideanGate(0.06)
-    # §8.1 / §7.3.1 defaults
+    # §8.1 / §7.3.1 defaults, but omega (§5.3's 0.5, not §8.1's 0.8) and the run rule: see SplitRansac
     s = SplitRansac()
-    assert (s.dist_eps, s.omega, s.z, s.split_threshold, s.min_points) == (0.06, 0.8, 0.9, 2.0, 5)
+    assert (s.dist_eps, s.omega, s.z, s.split_threshold, s.min_points) == (0.06, 0.5, 0.9, 2.0, 5)
+    assert s.connected and s.max_trials is None
     r = Ransac()
     assert (r.dist_eps, r.omega, r.z, r.min_points) == (0.06, 0.2, 0.8, 5)
 

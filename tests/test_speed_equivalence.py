@@ -62,7 +62,7 @@ REFERENCE_CRITERIA = SegmentCriteria(consistency_gate=None, end_gate=None, assig
                                      drop_duplicates=False)
 REFERENCE_PARAMS = {"split_merge": {"two_line_test": False},
                     "ransac": {"pair_window": None, "connected": False},
-                    "split_ransac": {"pair_window": None, "connected": False, "max_trials": None},
+                    "split_ransac": {"pair_window": None, "connected": False, "omega": 0.8},
                     "hough_revote": {"connected": False},
                     "hough_neighbour": {"vote_threshold": 10, "connectivity": 8, "drop_repeats": False},
                     "em": {"conv_diff": 0.01, "ep_mean_points": None}}

@@ -560,7 +560,7 @@ class Ransac(_RansacCommon):
 
 @dataclass(frozen=True)
 class SplitRansac(_RansacCommon):
-    """RANSAC inside the groups of a coarse split (thesis §7.3.1; §8.1 parameters).
+    """RANSAC inside the groups of a coarse split (thesis §7.3.1; §8.1 parameters but ω).
 
     The points are first split as in Split & Merge (:func:`split_polyline`,
     no merge) with a large threshold, so that unlike walls rarely share a
@@ -578,23 +578,24 @@ class SplitRansac(_RansacCommon):
         postprocessing drops those points as small pieces (random polygons,
         80 scans: 107 of 231 missed walls lost their points so).
     max_trials : int, optional
-        Consecutive failed trials that end the search in a coarse group;
-        ``None`` uses ``k = ceil(eq. 48)`` of ``omega`` and ``z``, the
-        thesis's k = 3. The default is 10, not the thesis's: ω = 0.8
-        presumes a coarse group is mostly one wall, which a 2 m coarse split
-        does not make so, and under the run rule a trial fails whenever its
-        longest run is short, so that 3 such failures end the search early
-        (run rule with k = 3: office TP 0.846, random polygons 0.767). 10 is
-        eq. 48's k for ω ≈ 0.46 at z = 0.9. Measured (issue #4 acceptance,
-        TP / FP, Euclidean gate), thesis rule with k = 3 → runs with 10
-        failures: random polygons 0.809 / 0.119 → 0.921 / 0.074, office
-        0.983 / 0.022 → 0.991 / 0.000, laboratory TP 0.957 → 0.992; on the
-        first 60 scans of aces / csail / intel / freiburg-079 the ray RMSE
-        0.052 / 0.449 / 0.040 / 0.067 → 0.018 / 0.167 / 0.010 / 0.047 m, and
-        0.2 ms a csail scan faster. ``SplitRansac(connected=False,
-        max_trials=None)`` is §7.3.1 / §8.1.
+        Overrides ``k = ceil(eq. 48)``, as :class:`Ransac`.
     omega, z : float
-        §8.1: 0.8 and 0.9, giving k = 3 (used with ``max_trials=None``).
+        Eq. 48's probabilities: 0.5 and 0.9, giving k = 9. §8.1 uses ω = 0.8
+        (k = 3), which presumes a coarse group is mostly one wall; a 2 m
+        coarse split does not make it so, and under the run rule a trial
+        fails whenever its longest run is short, so that 3 such failures end
+        the search early (run rule with ω = 0.8: office TP 0.846, random
+        polygons 0.767). 0.5, "at least the half of all points ... belong to
+        existing real world segments", is the ω of §5.3's worked example and
+        of §7.3's [FiBo81] argument, between pure RANSAC's 0.2 and §8.1's
+        0.8. Measured (issue
+        #4 acceptance, TP / FP, Euclidean gate), thesis rule at ω = 0.8 →
+        runs at ω = 0.5: random polygons 0.809 / 0.119 → 0.921 / 0.080,
+        office 0.983 / 0.022 → 1.000 / 0.000, laboratory TP 0.957 → 1.000;
+        on the first 60 scans of aces / csail / intel / freiburg-079 the ray
+        RMSE 0.052 / 0.449 / 0.040 / 0.067 → 0.018 / 0.170 / 0.010 / 0.034
+        m, and 0.2 ms a csail scan faster. ``SplitRansac(connected=False,
+        omega=0.8)`` is §7.3.1 / §8.1.
     split_threshold : float
         Max. split point-line distance of the coarse split, m (§8.1: 2).
     coarse_gate : Gate, optional
@@ -616,11 +617,11 @@ class SplitRansac(_RansacCommon):
     """
 
     dist_eps: float = 0.06
-    omega: float = 0.8
+    omega: float = 0.5
     z: float = 0.9
     min_points: int = 5
     split_threshold: float = 2.0
-    max_trials: int | None = 10
+    max_trials: int | None = None
     pair_window: int | None = 10
     refit: bool = False
     connected: bool = True
