@@ -19,16 +19,21 @@ members of :func:`probseg.postprocess._gap_breaks`, and the refit of a union
 with its merge test (:func:`probseg.postprocess._merge_ok`) in
 :func:`probseg.postprocess.resolve_overlaps`.
 
-Three stages run whole in one call each, since between their numpy rounds
+Five stages run whole in one call each, since between their numpy rounds
 the Python bookkeeping cost more than the arithmetic: the end trim with its
 consistency check (``trim_lines``, :func:`probseg.postprocess._trim_lines`),
 the rounds of cuts of :func:`probseg.postprocess.split_inconsistent`
 (``split_rounds``), the rounds of merges of
-:func:`probseg.postprocess.merge_consistent` (``merge_rounds``) and the end
-refinement of :func:`probseg.postprocess.refine_ends` (``refine_rounds``).
-The first three took about a third of the postprocessing of a csail scan;
-the refinement alone cost numpy 0.25-0.42 ms a scan and costs the kernel
-0.02-0.07 ms.
+:func:`probseg.postprocess.merge_consistent` (``merge_rounds``), the end
+refinement of :func:`probseg.postprocess.refine_ends` (``refine_rounds``)
+and the merges, cuts and erases of
+:func:`probseg.postprocess.resolve_overlaps` (``overlap_rounds``, after
+``overlap_order`` has found an overlap at all). The first three took about
+a third of the postprocessing of a csail scan; the refinement alone cost
+numpy 0.25-0.42 ms a scan and costs the kernel 0.02-0.07 ms; the overlap
+rounds of Hough by neighbourship (40-90 a csail scan) cost the Python loop
+2.1-3.3 ms a scan and cost the kernel call 0.2-0.27 ms, the lines and events
+handed to and from it included.
 ``tests/test_compiled.py`` compares every kernel with the numpy code, kernel
 by kernel and in whole pipelines.
 
@@ -40,7 +45,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._compiled import EUCLIDEAN, OK, UNJUDGED
+from ._compiled import EUCLIDEAN, MAHALANOBIS, OK, UNJUDGED
 from .segmenters._hough_compiled import tls
 
 __all__ = ["KERNELS"]
@@ -807,7 +812,6 @@ def segment_ends(xy, beams, flat, bounds, c, s, rho, extreme):
     return first, last
 
 
-#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 @njit
 def gap_breaks(xy, c4, ranges, bearings, beams, pos, kind, threshold, per_metre, m2, limit, cos_incidence,
                max_invalid):
@@ -885,6 +889,587 @@ def union_test(x, y, c4, ranges, pos, kind, threshold, per_metre, m2, limit, eps
     return 1, rho, theta, p11, p12, p22, mergeable
 
 
+# -- resolve_overlaps ---------------------------------------------------------------------------------------------
+
+@njit
+def _grow(a, need):
+    # a, or a copy at least twice as long when it holds fewer than need entries.
+    if a.shape[0] >= need:
+        return a
+    b = np.empty(max(need, 2 * a.shape[0]), dtype=a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit
+def _grow_rows(a, need):
+    # _grow for the rows of a 2-d array.
+    if a.shape[0] >= need:
+        return a
+    b = np.empty((max(need, 2 * a.shape[0]), a.shape[1]), dtype=a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit
+def _key_order(first, last):
+    # The order sorted() gives the (first, last) keys: lexicographic and stable.
+    n = first.size
+    if n == 0:
+        return np.empty(0, dtype=np.intp)
+    lo = min(first.min(), last.min())
+    span = np.int64(max(first.max(), last.max()) - lo + 1)
+    key = np.empty(n, dtype=np.int64)
+    for g in range(n):
+        key[g] = (np.int64(first[g]) - lo) * span + (np.int64(last[g]) - lo)
+    return np.argsort(key, kind="mergesort")
+
+
+@njit
+def _first_overlap(first, last, n):
+    # postprocess._first_overlap on the first n sorted keys; (-1, -1) when no pair overlaps.
+    for i in range(n - 1):
+        last_i = last[i]
+        for j in range(i + 1, n):
+            if first[j] >= last_i:
+                break
+            if min(last_i, last[j]) - first[j] >= 1:
+                return i, j
+    return -1, -1
+
+
+@njit
+def overlap_order(beams, sizes):
+    # The start of resolve_overlaps for the groups laid end to end in beams
+    # (sizes: their member counts): their bounds, their order by (first,
+    # last) beam, and whether two of them overlap (1), none does (0) or a
+    # group is empty (-1), so that the caller gathers the lines only when
+    # there is something to resolve.
+    G = sizes.size
+    bounds = np.zeros(G + 1, dtype=np.intp)
+    for g in range(G):
+        if sizes[g] == 0:
+            return bounds, np.empty(0, dtype=np.intp), -1
+        bounds[g + 1] = bounds[g] + sizes[g]
+    first = np.empty(G, dtype=np.int64)
+    last = np.empty(G, dtype=np.int64)
+    for g in range(G):
+        first[g], last[g] = beams[bounds[g]], beams[bounds[g + 1] - 1]
+    order = _key_order(first, last)
+    i, _ = _first_overlap(first[order], last[order], G)
+    return bounds, order, 1 if i >= 0 else 0
+
+
+@njit
+def _union(a, b, out):
+    # np.union1d of two increasing position arrays, written to out; returns the count.
+    i = j = m = 0
+    while i < a.size and j < b.size:
+        if a[i] < b[j]:
+            out[m] = a[i]
+            i += 1
+        elif b[j] < a[i]:
+            out[m] = b[j]
+            j += 1
+        else:
+            out[m] = a[i]
+            i += 1
+            j += 1
+        m += 1
+    for k in range(i, a.size):
+        out[m] = a[k]
+        m += 1
+    for k in range(j, b.size):
+        out[m] = b[k]
+        m += 1
+    return m
+
+
+@njit
+def _setdiff_into(a, b, out, n):
+    # np.setdiff1d of two increasing position arrays, appended to out from
+    # entry n; returns the new count.
+    j = 0
+    for k in range(a.size):
+        while j < b.size and b[j] < a[k]:
+            j += 1
+        if j == b.size or b[j] != a[k]:
+            out[n] = a[k]
+            n += 1
+    return n
+
+
+@njit
+def _normalised_square(x, y, c4, p, line, c, s, kind):
+    # postprocess._normalised_squares for member p and line (rho, theta,
+    # P11, P12, P22) with (c, s) = (cos, sin) theta: d^2, over the eq. 46
+    # variance for a variance gate; -1 where that variance is not positive.
+    d = x[p] * c + y[p] * s - line[0]
+    if kind == EUCLIDEAN:
+        return d * d
+    var = c4[p, 0] * (c * c) + c4[p, 1] * (2.0 * c * s) + c4[p, 3] * (s * s)
+    h1 = y[p] * c - x[p] * s
+    var += (line[4] * h1 - 2.0 * line[3]) * h1 + line[2]
+    if not var > 0.0:
+        return -1.0
+    return d * d / var
+
+
+@njit
+def _prefix_squares(x, y, c4, pos, a, b, line, kind):
+    # np.concatenate(([0.0], np.cumsum(squares))) of members pos[a:b], and
+    # False where the gate cannot judge one of them. np.cumsum adds in order.
+    out = np.zeros(b - a + 1)
+    c, s = np.cos(line[1]), np.sin(line[1])
+    for k in range(b - a):
+        v = _normalised_square(x, y, c4, pos[a + k], line, c, s, kind)
+        if v < 0.0:
+            return False, out
+        out[k + 1] = v if k == 0 else out[k] + v
+    return True, out
+
+
+@njit
+def _run(pos, beams, lo, hi):
+    # The members of increasing positions pos whose beams lie in [lo, hi]: the slice [a, b).
+    a = 0
+    while a < pos.size and beams[pos[a]] < lo:
+        a += 1
+    b = a
+    while b < pos.size and beams[pos[b]] <= hi:
+        b += 1
+    return a, b
+
+
+@njit
+def _best_split(x, y, c4, beams, pa, pb, line_a, line_b, min_points, kind):
+    # postprocess._best_split for partly overlapping groups pa and pb (pa
+    # starts first): (status, found, s). The candidates are the beam before
+    # the overlap and the beams of its members, in order; the first of the
+    # fewest lost points, then of the smallest cost (NaN last), wins, as
+    # the first of np.lexsort's order.
+    lo, hi = beams[pb[0]], beams[pa[pa.size - 1]]
+    a0, a1 = _run(pa, beams, lo, hi)
+    b0, b1 = _run(pb, beams, lo, hi)
+    na_in, nb_in = a1 - a0, b1 - b0
+    ok_a, ra = _prefix_squares(x, y, c4, pa, a0, a1, line_a, kind)
+    ok_b, rb = _prefix_squares(x, y, c4, pb, b0, b1, line_b, kind)
+    if not (ok_a and ok_b):
+        return UNJUDGED, False, np.int64(0)
+    total = 0
+    ua = ub = 0
+    while ua < na_in or ub < nb_in:  # the size of the overlap's union
+        if ub == nb_in or (ua < na_in and pa[a0 + ua] < pb[b0 + ub]):
+            ua += 1
+        elif ua == na_in or pb[b0 + ub] < pa[a0 + ua]:
+            ub += 1
+        else:
+            ua += 1
+            ub += 1
+        total += 1
+    best_lost, best_cost, best_s = -1, 0.0, 0
+    ua = ub = ia = ib = 0
+    for k in range(total + 1):
+        if k == 0:
+            cand = lo - 1
+        elif ub == nb_in or (ua < na_in and pa[a0 + ua] <= pb[b0 + ub]):
+            p = pa[a0 + ua]
+            if ub < nb_in and pb[b0 + ub] == p:
+                ub += 1
+            ua += 1
+            cand = beams[p]
+        else:
+            cand = beams[pb[b0 + ub]]
+            ub += 1
+        while ia < na_in and beams[pa[a0 + ia]] <= cand:
+            ia += 1
+        while ib < nb_in and beams[pb[b0 + ib]] <= cand:
+            ib += 1
+        na, nb = ia, nb_in - ib
+        if pa.size - na_in + na < min_points or pb.size - nb_in + nb < min_points:
+            continue
+        lost = total - na - nb
+        cost = ra[na] + (rb[nb_in] - rb[nb_in - nb])
+        if (best_lost < 0 or lost < best_lost
+                or (lost == best_lost and (cost < best_cost or (cost == cost and best_cost != best_cost)))):
+            best_lost, best_cost, best_s = lost, cost, cand
+    return OK, best_lost >= 0, best_s
+
+
+@njit
+def _new_group(pool, rec_i, rec_f, counts, members, rho, theta, p11, p12, p22):
+    # Stores a refitted group (origin -1): its members in the pool, its line
+    # in rec_f. counts holds the pool's and the records' sizes. Returns the
+    # arrays (grown where needed) and the group's id.
+    n_pool, g = counts[0], counts[1]
+    m = members.size
+    pool = _grow(pool, n_pool + m)
+    pool[n_pool:n_pool + m] = members
+    rec_i = _grow_rows(rec_i, g + 1)
+    rec_f = _grow_rows(rec_f, g + 1)
+    rec_i[g, 0], rec_i[g, 1], rec_i[g, 2] = n_pool, m, -1
+    rec_f[g, 0], rec_f[g, 1], rec_f[g, 2], rec_f[g, 3], rec_f[g, 4] = rho, theta, p11, p12, p22
+    counts[0] += m
+    counts[1] += 1
+    return pool, rec_i, rec_f, g
+
+
+@njit
+def _memo_find(memo_i, memo_pool, n_memo, u, total):
+    # The entry of the union tested before with members u (sum total), or -1.
+    m = u.size
+    for e in range(n_memo):
+        if memo_i[e, 1] != m or memo_i[e, 2] != total:
+            continue
+        a = memo_i[e, 0]
+        same = True
+        for q in range(m):
+            if memo_pool[a + q] != u[q]:
+                same = False
+                break
+        if same:
+            return e
+    return -1
+
+
+@njit
+def _memo_store(memo_i, memo_f, memo_pool, n_memo, u, total, rho, theta, p11, p12, p22, mergeable):
+    # Keeps union u's refit and verdict as entry n_memo; returns the arrays, grown where needed.
+    a = memo_i[n_memo - 1, 0] + memo_i[n_memo - 1, 1] if n_memo else 0
+    m = u.size
+    memo_pool = _grow(memo_pool, a + m)
+    memo_pool[a:a + m] = u
+    memo_i = _grow_rows(memo_i, n_memo + 1)
+    memo_f = _grow_rows(memo_f, n_memo + 1)
+    memo_i[n_memo, 0], memo_i[n_memo, 1], memo_i[n_memo, 2], memo_i[n_memo, 3] = a, m, total, 1 if mergeable else 0
+    memo_f[n_memo, 0], memo_f[n_memo, 1], memo_f[n_memo, 2], memo_f[n_memo, 3], memo_f[n_memo, 4] = (
+        rho, theta, p11, p12, p22)
+    return memo_i, memo_f, memo_pool
+
+
+@njit
+def _insert(act, kf, kl, n, g, first, last):
+    # Group g into the first n sorted keys after the equal ones (bisect.bisect_right); returns the grown arrays.
+    lo, hi = 0, n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if first < kf[mid] or (first == kf[mid] and last < kl[mid]):
+            hi = mid
+        else:
+            lo = mid + 1
+    act, kf, kl = _grow(act, n + 1), _grow(kf, n + 1), _grow(kl, n + 1)
+    for k in range(n, lo, -1):
+        act[k], kf[k], kl[k] = act[k - 1], kf[k - 1], kl[k - 1]
+    act[lo], kf[lo], kl[lo] = g, first, last
+    return act, kf, kl
+
+
+@njit
+def _remove(act, kf, kl, n, at):
+    # Removes entry at from the first n sorted keys (and their groups).
+    for k in range(at, n - 1):
+        act[k], kf[k], kl[k] = act[k + 1], kf[k + 1], kl[k + 1]
+
+
+@njit
+def _located(beams, group_beams, bounds):
+    # ScanPoints.positions_of for the groups laid end to end, and whether
+    # every beam was found and every group increases (else the numpy path
+    # runs: it raises for a missing beam, and its set operations treat
+    # repeated or unsorted members in their own way).
+    pos = np.searchsorted(beams, group_beams)
+    ok = True
+    for q in range(pos.size):
+        if pos[q] >= beams.size or beams[pos[q]] != group_beams[q]:
+            pos[q] = 0
+            ok = False
+    for g in range(bounds.size - 1):
+        for q in range(bounds[g] + 1, bounds[g + 1]):
+            if pos[q] <= pos[q - 1]:
+                ok = False
+    return ok, pos
+
+
+@njit
+def _union_verdict(x, y, xy, c4, ranges, bearings, beams, u, mkind, mthreshold, mper_metre, mm2, limits, gkind,
+                   gthreshold, gper_metre, gm2, glimit, cos_incidence, max_invalid, eps):
+    # The merge test of union u: its TLS refit, every member against the
+    # merged line at the joint level of u.size points (union_test), then no
+    # gap (gap_breaks), tested only for a union the gate accepts, as the
+    # numpy loop does with the kernels on. Returns (ok, rho, theta, P11, P12,
+    # P22, mergeable); ok False where the fit would raise or a test cannot judge.
+    limit = limits[u.size] if mkind == MAHALANOBIS else 0.0
+    ok, rho, theta, p11, p12, p22, mergeable = union_test(x, y, c4, ranges, u, mkind, mthreshold, mper_metre, mm2,
+                                                          limit, eps)
+    if ok != 1:
+        return False, rho, theta, p11, p12, p22, False
+    if mergeable:
+        far, gap, st = gap_breaks(xy, c4, ranges, bearings, beams, u, gkind, gthreshold, gper_metre, gm2, glimit,
+                                  cos_incidence, max_invalid)
+        if st != OK:
+            return False, rho, theta, p11, p12, p22, False
+        for k in range(u.size - 1):
+            if far[k] or gap[k]:
+                mergeable = False
+                break
+    return True, rho, theta, p11, p12, p22, mergeable
+
+
+@njit
+def _refit_into(x, y, c4, members, eps, pool, rec_i, rec_f, counts):
+    # The TLS refit of members as a new group (_new_group); ok False where
+    # _tls_trusted would raise.
+    ok, rho, theta, p11, p12, p22 = tls(x, y, c4, members, members.size, eps)
+    if ok != 1:
+        return False, pool, rec_i, rec_f, -1
+    pool, rec_i, rec_f, g = _new_group(pool, rec_i, rec_f, counts, members, rho, theta, p11, p12, p22)
+    return True, pool, rec_i, rec_f, g
+
+
+@njit
+def _division_lost(u, keep_a, keep_b, beams, s, removed, n):
+    # np.setdiff1d(union, keep_a + keep_b) for a division after beam s: a
+    # member up to s is kept when A keeps it, one after s when B does.
+    # Appended to removed from entry n; returns the new count.
+    ia = ib = 0
+    for q in range(u.size):
+        p = u[q]
+        if beams[p] <= s:
+            while ia < keep_a.size and keep_a[ia] < p:
+                ia += 1
+            held = ia < keep_a.size and keep_a[ia] == p
+        else:
+            while ib < keep_b.size and keep_b[ib] < p:
+                ib += 1
+            held = ib < keep_b.size and keep_b[ib] == p
+        if not held:
+            removed[n] = p
+            n += 1
+    return n
+
+
+@njit
+def _members(pool, rec_i, g):
+    # The positions of group g's members.
+    return pool[rec_i[g, 0]:rec_i[g, 0] + rec_i[g, 1]]
+
+
+@njit
+def _overlap_result(pool, rec_i, rec_f, act, n_act, pos, N, any_event):
+    # The groups left, in order (members laid end to end, bounds, input
+    # origin, lines), and the positions of the input groups' members that
+    # none of them holds (np.setdiff1d of before and after; none without an
+    # event). N: the number of points.
+    bounds = np.zeros(n_act + 1, dtype=np.intp)
+    for k in range(n_act):
+        bounds[k + 1] = bounds[k] + rec_i[act[k], 1]
+    out = np.empty(bounds[n_act], dtype=np.intp)
+    origin = np.empty(n_act, dtype=np.int64)
+    lines = np.empty((n_act, 5))
+    held = np.zeros(N, dtype=np.bool_)
+    for k in range(n_act):
+        members = _members(pool, rec_i, act[k])
+        out[bounds[k]:bounds[k + 1]] = members
+        for q in range(members.size):
+            held[members[q]] = True
+        origin[k] = rec_i[act[k], 2]
+        lines[k] = rec_f[act[k]]
+    gone = np.zeros(N, dtype=np.bool_)
+    if any_event:
+        for q in range(pos.size):
+            gone[pos[q]] = not held[pos[q]]
+    return out, bounds, origin, lines, np.flatnonzero(gone)
+
+
+@njit
+def overlap_rounds(xy, c4, ranges, bearings, beams, group_beams, bounds, rho_theta, line_cov, mkind, mthreshold,
+                   mper_metre, mm2, limits, gkind, gthreshold, gper_metre, gm2, glimit, cos_incidence, max_invalid,
+                   min_points, max_rounds, eps):
+    # postprocess.resolve_overlaps on positions, for the input groups
+    # group_beams[bounds[g]:bounds[g + 1]] (none empty) with their lines
+    # (rho_theta, line_cov), the merge gate (mkind ...; limits[n]: the
+    # joint chi-square level of n points) and the gap gate (gkind ...).
+    # Each round resolves the first overlapping pair as the numpy loop does:
+    # merge (_union_verdict), else cut (the outer group's members inside the
+    # inner one's range, its rest split at gaps; or the division of
+    # _best_split), else erase. A group keeps its record (members, line,
+    # input group) until a resolution replaces it; refits are TLS (tls).
+    # Returns the status (UNJUDGED where a fit would raise or a test cannot
+    # judge: the numpy path then runs), whether the rounds settled within
+    # max_rounds, _overlap_result's groups left and removed positions, and
+    # the events: rows (action code: 0 merge, 1 cut inside, 2 division, 3
+    # erase; the two keys; the cut or erased range, or the division's beam)
+    # with the positions each removed laid end to end.
+    x = xy[:, 0].copy()
+    y = xy[:, 1].copy()
+    N = xy.shape[0]
+    G = bounds.size - 1
+    located, pos = _located(beams, group_beams, bounds)
+    status = OK if located else UNJUDGED
+    # Group g's members are pool[rec_i[g, 0]:rec_i[g, 0] + rec_i[g, 1]], rec_i[g, 2] is its input group
+    # (-1 for a refit) and rec_f[g] its line (rho, theta, P11, P12, P22); counts: the pool's size, the records'.
+    pool = np.empty(2 * pos.size + 64, dtype=np.int64)
+    pool[:pos.size] = pos
+    rec_i = np.empty((2 * G + 16, 3), dtype=np.int64)
+    rec_f = np.empty((2 * G + 16, 5))
+    first = np.empty(G, dtype=np.int64)
+    last = np.empty(G, dtype=np.int64)
+    for g in range(G):
+        rec_i[g, 0], rec_i[g, 1], rec_i[g, 2] = bounds[g], bounds[g + 1] - bounds[g], g
+        rec_f[g, 0], rec_f[g, 1] = rho_theta[g, 0], rho_theta[g, 1]
+        rec_f[g, 2], rec_f[g, 3], rec_f[g, 4] = line_cov[g, 0, 0], line_cov[g, 0, 1], line_cov[g, 1, 1]
+        first[g], last[g] = beams[pos[bounds[g]]], beams[pos[bounds[g + 1] - 1]]
+    counts = np.array([pos.size, G], dtype=np.int64)
+    # The groups in play, sorted by key, the keys beside them.
+    order = _key_order(first, last)
+    act = np.empty(G + 16, dtype=np.int64)
+    kf = np.empty(G + 16, dtype=np.int64)
+    kl = np.empty(G + 16, dtype=np.int64)
+    for k in range(G):
+        act[k], kf[k], kl[k] = order[k], first[order[k]], last[order[k]]
+    n_act = G
+    events = np.empty((64, 7), dtype=np.int64)
+    ev_b = np.zeros(65, dtype=np.int64)
+    n_ev = 0
+    removed = np.empty(64, dtype=np.int64)
+    n_rem = 0
+    union = np.empty(N, dtype=np.int64)
+    rest = np.empty(N, dtype=np.int64)
+    replacement = np.empty(N + 2, dtype=np.int64)
+    # The unions tested, with their sums, verdicts and lines (the numpy loop's merge_tests): Hough by
+    # neighbourship's copies of one wall make the same union again and again.
+    memo_i = np.empty((64, 4), dtype=np.int64)
+    memo_f = np.empty((64, 5))
+    memo_pool = np.empty(4 * N + 64, dtype=np.int64)
+    n_memo = 0
+    settled = True
+    rounds = 0
+    while status == OK and n_act >= 2:
+        i, j = _first_overlap(kf, kl, n_act)
+        if i < 0:
+            break
+        if rounds == max_rounds:
+            settled = False
+            break
+        rounds += 1
+        A, B = act[i], act[j]  # A starts first (or at the same beam and ends first)
+        pa, pb = _members(pool, rec_i, A), _members(pool, rec_i, B)
+        m = _union(pa, pb, union)
+        u = union[:m]
+        total = 0
+        for q in range(m):
+            total += u[q]
+        seen = _memo_find(memo_i, memo_pool, n_memo, u, total)
+        if seen >= 0:
+            rho, theta, p11, p12, p22 = (memo_f[seen, 0], memo_f[seen, 1], memo_f[seen, 2], memo_f[seen, 3],
+                                         memo_f[seen, 4])
+            mergeable = memo_i[seen, 3] == 1
+        else:
+            ok, rho, theta, p11, p12, p22, mergeable = _union_verdict(
+                x, y, xy, c4, ranges, bearings, beams, u, mkind, mthreshold, mper_metre, mm2, limits, gkind,
+                gthreshold, gper_metre, gm2, glimit, cos_incidence, max_invalid, eps)
+            if not ok:
+                status = UNJUDGED
+                break
+            memo_i, memo_f, memo_pool = _memo_store(memo_i, memo_f, memo_pool, n_memo, u, total, rho, theta, p11,
+                                                    p12, p22, mergeable)
+            n_memo += 1
+        events = _grow_rows(events, n_ev + 1)
+        ev_b = _grow(ev_b, n_ev + 2)
+        events[n_ev, 1], events[n_ev, 2], events[n_ev, 3], events[n_ev, 4] = kf[i], kl[i], kf[j], kl[j]
+        events[n_ev, 5] = events[n_ev, 6] = 0
+        removed = _grow(removed, n_rem + m)  # every resolution removes members of the union only
+        n_rep = 0
+        if mergeable:
+            pool, rec_i, rec_f, replacement[0] = _new_group(pool, rec_i, rec_f, counts, u, rho, theta, p11, p12,
+                                                            p22)
+            n_rep = 1
+            events[n_ev, 0] = 0
+        elif kl[i] >= kl[j] or kf[i] == kf[j]:  # one range inside the other
+            outer, inner = (A, B) if kl[i] >= kl[j] else (B, A)
+            po, pi = _members(pool, rec_i, outer), _members(pool, rec_i, inner)
+            p0, q0 = _run(po, beams, beams[pi[0]], beams[pi[pi.size - 1]])
+            n_rest = po.size - (q0 - p0)
+            if q0 > p0 and n_rest >= min_points:
+                # The inner group stays; the outer's rest, split at gaps, is refitted or, when small, dropped.
+                replacement[0] = inner
+                n_rep = 1
+                n_rem = _setdiff_into(po[p0:q0], pi, removed, n_rem)
+                rest[:p0] = po[:p0]
+                rest[p0:n_rest] = po[q0:]
+                far, gap, st = gap_breaks(xy, c4, ranges, bearings, beams, rest[:n_rest], gkind, gthreshold,
+                                          gper_metre, gm2, glimit, cos_incidence, max_invalid)
+                if st != OK:
+                    status = UNJUDGED
+                    break
+                start = 0
+                for k in range(n_rest):
+                    if k < n_rest - 1 and not (far[k] or gap[k]):
+                        continue
+                    piece = rest[start:k + 1].copy()
+                    start = k + 1
+                    if piece.size < min_points:
+                        removed[n_rem:n_rem + piece.size] = piece
+                        n_rem += piece.size
+                        continue
+                    ok, pool, rec_i, rec_f, replacement[n_rep] = _refit_into(x, y, c4, piece, eps, pool, rec_i,
+                                                                             rec_f, counts)
+                    if not ok:
+                        status = UNJUDGED
+                        break
+                    n_rep += 1
+                if status != OK:
+                    break
+                events[n_ev, 0] = 1
+                events[n_ev, 5], events[n_ev, 6] = beams[po[0]], beams[po[po.size - 1]]
+        else:
+            st, found, s = _best_split(x, y, c4, beams, pa, pb, rec_f[A], rec_f[B], min_points, mkind)
+            if st != OK:
+                status = UNJUDGED
+                break
+            if found:
+                # A keeps its members up to beam s, B those after it (_run's start: the first member past s).
+                ka, _ = _run(pa, beams, s + 1, s + 1)
+                kb, _ = _run(pb, beams, s + 1, s + 1)
+                keep_a, keep_b = pa[:ka].copy(), pb[kb:].copy()
+                n_rem = _division_lost(u, keep_a, keep_b, beams, s, removed, n_rem)
+                for piece in (keep_a, keep_b):
+                    ok, pool, rec_i, rec_f, replacement[n_rep] = _refit_into(x, y, c4, piece, eps, pool, rec_i,
+                                                                             rec_f, counts)
+                    if not ok:
+                        status = UNJUDGED
+                        break
+                    n_rep += 1
+                if status != OK:
+                    break
+                events[n_ev, 0] = 2
+                events[n_ev, 5] = s
+        if n_rep == 0:  # no merge and no cut allowed: the smaller group goes (the later one on a tie)
+            small, keep = (A, B) if rec_i[A, 1] < rec_i[B, 1] else (B, A)
+            ps = _members(pool, rec_i, small)
+            n_rem = _setdiff_into(ps, _members(pool, rec_i, keep), removed, n_rem)
+            replacement[0] = keep
+            n_rep = 1
+            events[n_ev, 0] = 3
+            events[n_ev, 5], events[n_ev, 6] = beams[ps[0]], beams[ps[ps.size - 1]]
+        n_ev += 1
+        ev_b[n_ev] = n_rem
+        # The pair leaves; the replacements go in after the equal keys, as the numpy loop inserts them.
+        _remove(act, kf, kl, n_act, j)  # j > i
+        _remove(act, kf, kl, n_act - 1, i)
+        n_act -= 2
+        for k in range(n_rep):
+            members = _members(pool, rec_i, replacement[k])
+            act, kf, kl = _insert(act, kf, kl, n_act, replacement[k], beams[members[0]],
+                                  beams[members[members.size - 1]])
+            n_act += 1
+    out, out_b, origin, out_lines, gone = _overlap_result(pool, rec_i, rec_f, act, n_act, pos, N, n_ev > 0)
+    return (status, settled, out, out_b, origin, out_lines, gone, events[:n_ev].copy(), ev_b[:n_ev + 1].copy(),
+            removed[:n_rem].copy())
+
+
+#: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
 KERNELS = {"corner_offsets": corner_offsets, "trim": trim, "trim_lines": trim_lines, "residual_sums": residual_sums, "tls_fits": tls_fits, "gap_breaks": gap_breaks,
            "union_test": union_test, "merge_rounds": merge_rounds, "refine_rounds": refine_rounds,
-           "split_rounds": split_rounds, "segment_ends": segment_ends}
+           "split_rounds": split_rounds, "segment_ends": segment_ends,
+           "overlap_order": overlap_order, "overlap_rounds": overlap_rounds}

@@ -1695,6 +1695,153 @@ def _union_test_compiled(points: ScanPoints, union: np.ndarray, pos: np.ndarray,
     return FittedGroup(union, Line(rho, theta, np.array([[p11, p12], [p12, p22]]))), bool(mergeable)
 
 
+#: :func:`_joint_limits`' tables, by ``(alpha, familywise)``.
+_JOINT_LIMITS: dict[tuple[float, bool], np.ndarray] = {}
+#: The limits a Euclidean merge gate hands the kernel (it reads none): read-only like the tables, so that
+#: both gates share one compiled signature.
+_NO_LIMITS = np.zeros(1)
+_NO_LIMITS.flags.writeable = False
+
+
+def _joint_limits(gate: MahalanobisGate, n: int) -> np.ndarray:
+    """Entry ``k``: the chi-square level at which :func:`accept_jointly` tests ``k`` residuals, for ``k <= n``.
+
+    That is ``_family_threshold(alpha, familywise, k, 1)``, which the merge
+    test of a union of ``k`` points uses. Kept per ``(alpha, familywise)`` in
+    a read-only table that grows by doubling; the quantiles come from one
+    vectorised call instead of one call per size (about 50 µs each), with
+    the same values (a test checks every entry).
+    """
+    from .gating import sidak_alpha
+
+    alpha, familywise = float(gate.alpha), bool(gate.familywise)
+    table = _JOINT_LIMITS.get((alpha, familywise))
+    if table is None or table.size <= n:
+        from scipy.stats import chi2
+
+        size = max(64, 1 << int(n).bit_length())
+        level = np.array([sidak_alpha(alpha, k) if familywise else alpha for k in range(size)])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            table = np.where(level <= 0.0, np.inf, chi2.ppf(1.0 - level, 1))
+        table.flags.writeable = False
+        _JOINT_LIMITS[(alpha, familywise)] = table
+    return table
+
+
+def _overlap_diagnostics(events: list[dict[str, Any]], removed: np.ndarray) -> dict[str, Any]:
+    """:func:`resolve_overlaps`' diagnostics from its events and the beams that left every group."""
+    counts = {"merged": 0, "cut": 0, "erased": 0}
+    for event in events:
+        counts[event["action"]] += 1
+    return {**counts, "events": events, "removed_indices": removed, "n_removed_points": int(removed.size)}
+
+
+def _overlap_events(rows: np.ndarray, bounds: np.ndarray, removed: np.ndarray) -> list[dict[str, Any]]:
+    """:func:`resolve_overlaps`' event dicts from the ``overlap_rounds`` kernel's rows.
+
+    A row is (action code, the two groups' keys, the cut or erased range or
+    the division's beam); event ``e`` removed the beams
+    ``removed[bounds[e]:bounds[e + 1]]``. The dicts have the numpy loop's
+    keys in its order, with Python ints.
+    """
+    events = []
+    b = bounds.tolist()
+    for (code, fi, li, fj, lj, x0, x1), lo, hi in zip(rows.tolist(), b[:-1], b[1:]):
+        ranges, gone = [(fi, li), (fj, lj)], removed[lo:hi]
+        if code == 0:
+            events.append({"ranges": ranges, "action": "merged", "removed": gone})
+        elif code == 1:
+            events.append({"ranges": ranges, "action": "cut", "cut_range": (x0, x1), "removed": gone})
+        elif code == 2:
+            events.append({"ranges": ranges, "action": "cut", "split_after": x0, "removed": gone})
+        else:
+            events.append({"ranges": ranges, "action": "erased", "erased_range": (x0, x1), "removed": gone})
+    return events
+
+
+def _resolve_overlaps_compiled(points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria,
+                               merge_gate: Gate, gap_gate: Gate, fit: str) -> StageResult | None:
+    """:func:`resolve_overlaps` in one kernel call; None where the numpy loop must run.
+
+    That is: the kernels are off, the refit is not TLS, a gate is not a
+    built-in one, a group is empty, not increasing or names a beam that
+    ``points`` lacks, the points fail the fits' input checks
+    (:func:`probseg.fitting._trusted_points`), or a fit or a gate test meets
+    what the kernel cannot judge (the numpy loop then raises the error or
+    judges it). The kernel refits with the TLS sums of the ``tls`` kernel,
+    which the numpy loop's merge test uses too when the kernels are on; its
+    cut pieces' lines differ from numpy's ``_tls`` in the last bits.
+
+    Raises
+    ------
+    FitError
+        When the resolutions do not settle within ``criteria.max_overlap_rounds``.
+    """
+    kernels = _compiled.kernels("postprocess")
+    merge_kernel_gate = _compiled.gate_parameters(merge_gate, limit=0.0)  # the limits come per union size
+    gap_kernel_gate = _compiled.gate_parameters(gap_gate, dof=2)
+    if kernels is None or fit != "tls" or merge_kernel_gate is None or gap_kernel_gate is None:
+        return None
+    arrays = [g.indices for g in fitted]
+    if not arrays:
+        return StageResult((), _overlap_diagnostics([], np.empty(0, np.intp)))
+    try:
+        beams = np.concatenate(arrays)
+    except ValueError:  # index arrays of different dimensions: the numpy loop's error
+        return None
+    if beams.ndim != 1 or beams.dtype.kind not in "iu":
+        return None
+    beams = beams.astype(np.intp, copy=False)
+    bounds, order, overlapping = kernels["overlap_order"](beams, np.array([a.size for a in arrays], dtype=np.intp))
+    if overlapping < 0:
+        return None  # an empty group: the numpy loop raises
+    if not overlapping:
+        # Most scans of all methods but Hough by neighbourship: the groups
+        # in order, without gathering their lines.
+        return StageResult(tuple(fitted[k] for k in order.tolist()), _overlap_diagnostics([], np.empty(0, np.intp)))
+    if not _trusted_points(points.xy, points.cov):
+        return None
+    lines = [g.line for g in fitted]
+    limits = _joint_limits(merge_gate, len(points)) if type(merge_gate) is MahalanobisGate else _NO_LIMITS
+    status, settled, *found = kernels["overlap_rounds"](
+        np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+        np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(points.polar[:, 1]),
+        np.ascontiguousarray(points.indices), beams, bounds,
+        np.array([(line.rho, line.theta) for line in lines], dtype=np.float64),
+        np.array([line.cov for line in lines], dtype=np.float64), *merge_kernel_gate[:4], limits, *gap_kernel_gate,
+        float(_cos_deg(criteria.gap_max_incidence_deg)), int(criteria.max_invalid), int(criteria.min_points),
+        int(criteria.max_overlap_rounds), _TLS_EPS)
+    if status != _compiled.OK:
+        return None
+    if not settled:
+        raise FitError(f"resolve_overlaps did not settle within {criteria.max_overlap_rounds} rounds")
+    return _overlap_stage(points, fitted, *found)
+
+
+def _overlap_stage(points: ScanPoints, fitted: Sequence[FittedGroup], kept: np.ndarray, kept_bounds: np.ndarray,
+                   origin: np.ndarray, kept_lines: np.ndarray, gone: np.ndarray, rows: np.ndarray,
+                   event_bounds: np.ndarray, event_removed: np.ndarray) -> StageResult:
+    """:func:`resolve_overlaps`' result from what the ``overlap_rounds`` kernel found.
+
+    ``kept[kept_bounds[k]:kept_bounds[k + 1]]``: the positions of the
+    members of the ``k``-th group left; ``origin[k]``: the input group it
+    is, or -1 for a refit with the line ``kept_lines[k]`` (rho, theta, P11,
+    P12, P22). ``gone``: the positions that left every group. The events as
+    :func:`_overlap_events` reads them, with positions.
+    """
+    beam_of = points.indices
+    kept_beams = beam_of.take(kept).astype(np.intp, copy=False)
+    cov = kept_lines[:, [2, 3, 3, 4]].reshape(-1, 2, 2)
+    items = []
+    b = kept_bounds.tolist()
+    for k, (o, rho, theta, lo, hi) in enumerate(zip(origin.tolist(), kept_lines[:, 0].tolist(),
+                                                  kept_lines[:, 1].tolist(), b[:-1], b[1:])):
+        # A group no resolution replaced is handed back as it came, with its line.
+        items.append(fitted[o] if o >= 0 else FittedGroup(kept_beams[lo:hi], Line(rho, theta, cov[k])))
+    events = _overlap_events(rows, event_bounds, beam_of.take(event_removed).astype(np.intp, copy=False))
+    return StageResult(tuple(items), _overlap_diagnostics(events, beam_of.take(gone).astype(np.intp, copy=False)))
+
+
 def resolve_overlaps(
     points: ScanPoints, fitted: Sequence[FittedGroup], criteria: SegmentCriteria = SegmentCriteria(),
     gate: Gate | None = None, fit: str = "tls",
@@ -1733,6 +1880,12 @@ def resolve_overlaps(
     pair overlaps. Each step removes a group or shrinks the overlap, so it
     ends.
 
+    With the compiled kernels (:mod:`probseg._compiled`), a TLS refit, the
+    two built-in gates and points that pass the fits' input checks, all
+    rounds run in one kernel call: the same groups, diagnostics and errors
+    as the Python loop here, with the refitted lines equal to round-off
+    (about 1e-13 relative). Anything else runs the loop.
+
     Parameters
     ----------
     points : ScanPoints
@@ -1764,6 +1917,10 @@ def resolve_overlaps(
     _check_fit(fit)
     merge_gate = criteria.merge_gate if gate is None else gate
     gap_gate = criteria.gap_gate if gate is None else gate
+    fast = _resolve_overlaps_compiled(points, fitted, criteria, merge_gate, gap_gate, fit)
+    if fast is not None:
+        return fast
+
     def key(g: FittedGroup) -> tuple[int, int]:
         return (int(g.indices[0]), int(g.indices[-1]))
 

@@ -439,3 +439,229 @@ def test_compiled_segment_ends_equal_numpy(seed, monkeypatch):
             for a, b in zip(fast, slow):
                 np.testing.assert_array_equal(a.indices, b.indices)
                 np.testing.assert_allclose(np.r_[a.start, a.end], np.r_[b.start, b.end], rtol=1e-15, atol=1e-15)
+
+
+# -- resolve_overlaps: the overlap_rounds kernel ------------------------------------------------------------------
+
+def _assert_same_fitted(fast, slow, label=""):
+    """Two sequences of FittedGroups alike: the same members, lines and covariances to round-off.
+
+    The refits differ in their last bits only: the kernel's TLS sums run in
+    member order, numpy's through matrix products.
+    """
+    assert len(fast) == len(slow), label
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a.indices, b.indices, err_msg=label)
+        assert a.indices.dtype == b.indices.dtype, label
+        np.testing.assert_allclose([a.line.rho, a.line.theta], [b.line.rho, b.line.theta], rtol=1e-12, atol=1e-13,
+                                   err_msg=label)
+        np.testing.assert_allclose(a.line.cov, b.line.cov, rtol=1e-9, atol=1e-22, err_msg=label)
+
+
+def _assert_same_overlaps(fast, slow, label=""):
+    """Two resolve_overlaps diagnostics alike: counts, removed beams, and every event's keys, values and types."""
+    assert list(fast) == list(slow), label
+    for key in ("merged", "cut", "erased", "n_removed_points"):
+        assert fast[key] == slow[key], f"{label}: {key}"
+    np.testing.assert_array_equal(fast["removed_indices"], slow["removed_indices"], err_msg=label)
+    assert fast["removed_indices"].dtype == slow["removed_indices"].dtype, label
+    assert len(fast["events"]) == len(slow["events"]), label
+    for a, b in zip(fast["events"], slow["events"]):
+        assert list(a) == list(b), f"{label}: {a} / {b}"
+        for key, value in a.items():
+            if key == "removed":
+                np.testing.assert_array_equal(value, b[key], err_msg=label)
+                assert value.dtype == b[key].dtype, label
+                continue
+            # repr tells a Python int from a numpy one, also inside the tuples.
+            assert value == b[key] and repr(value) == repr(b[key]), f"{label}: {key} {value!r} / {b[key]!r}"
+
+
+def _overlap_scene(seed):
+    """One scan of flat surfaces and groups on it that overlap in every way resolve_overlaps resolves.
+
+    Returns the points, the groups (beam indices) and the action each
+    overlap should take with the default criteria, in the order resolved.
+    """
+    rng = np.random.default_rng(seed)
+    phi = np.deg2rad(np.arange(0.0, 180.0, 0.5))
+    # (first beam, last beam, rho, theta in degrees) of the surface the beams hit.
+    surfaces = [(0, 39, 3.0, 10.0), (40, 59, 4.0, 40.0), (60, 75, 2.5, 40.0), (76, 99, 4.0, 40.0),
+                (100, 139, 5.0, 60.0), (140, 179, 4.0, 150.0), (180, 199, 6.0, 90.0), (200, 219, 3.0, 120.0),
+                (220, 239, 5.0, 150.0), (240, 259, 3.5, 150.0), (260, 359, 5.0, 150.0)]
+    r = np.empty(phi.size)
+    for lo, hi, rho, theta in surfaces:
+        r[lo:hi + 1] = rho / np.cos(phi[lo:hi + 1] - np.deg2rad(theta))
+    r += rng.normal(0.0, 0.005, r.size)
+    points = ScanPoints.from_polar(r, phi, SICK_LMS200.polar_covariances(r))
+    b = np.arange
+    groups = [b(0, 26), b(15, 40),  # one wall twice: merged
+              b(56, 100), np.setdiff1d(b(60, 76), [70]),  # a pillar before a wall: the wall cut, 4 beams dropped
+              np.r_[b(100, 139), 141], np.setdiff1d(b(136, 180), [138, 141]),  # a corner both hold: divided
+              b(194, 200), b(196, 202),  # two short sides of a step: no cut leaves both 5 points, one erased
+              b(220, 260), b(220, 301)]  # a pillar and the wall behind it, from one beam: the wall cut
+    actions = ["merged", "cut", "cut", "erased", "cut"]
+    return points, groups, actions
+
+
+_OVERLAP_GATES = (None, "euclidean", "mahalanobis", "mahalanobis_per_point")
+
+
+def _overlap_gate(name):
+    from probseg.gating import EuclideanGate, MahalanobisGate
+
+    return {None: None, "euclidean": EuclideanGate(0.03, per_metre=0.01), "mahalanobis": MahalanobisGate(),
+            "mahalanobis_per_point": MahalanobisGate(alpha=0.01, model_sigma=0.01, familywise=False)}[name]
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("gate_name", _OVERLAP_GATES)
+def test_compiled_resolve_overlaps_equals_the_numpy_loop(gate_name, seed, monkeypatch):
+    from probseg.postprocess import _resolve_overlaps_compiled, fit_groups, resolve_overlaps
+
+    points, groups, actions = _overlap_scene(seed)
+    gate = _overlap_gate(gate_name)
+    fitted = fit_groups(points, groups)
+    for criteria in (SegmentCriteria(), SegmentCriteria(min_points=3, max_invalid=0)):
+        fast, slow = _with_and_without_kernels(monkeypatch, resolve_overlaps, points, fitted, criteria, gate)
+        _assert_same_fitted(fast.items, slow.items, f"{gate_name} {criteria.min_points}")
+        _assert_same_overlaps(fast.diagnostics, slow.diagnostics, f"{gate_name} {criteria.min_points}")
+        # The kernel did resolve them (no fallback to the numpy loop).
+        merge_gate = criteria.merge_gate if gate is None else gate
+        gap_gate = criteria.gap_gate if gate is None else gate
+        assert _resolve_overlaps_compiled(points, fitted, criteria, merge_gate, gap_gate, "tls") is not None
+        # An untouched group is handed back as it came.
+        assert any(a is b for a in fast.items for b in fitted)
+        if gate_name is None and criteria == SegmentCriteria():
+            events = slow.diagnostics["events"]
+            assert [e["action"] for e in events] == actions
+            assert [sorted(set(e) - {"ranges", "action", "removed"}) for e in events] == [
+                [], ["cut_range"], ["split_after"], ["erased_range"], ["cut_range"]]
+            # The pillar's wall loses the beam the pillar lacks and its 4-beam piece; the division the
+            # beam of one side only past the cut; the erase the beams only the erased side held.
+            assert [e["removed"].tolist() for e in events[1:4]] == [[70, 56, 57, 58, 59], [141], [200, 201]]
+            assert slow.diagnostics["n_removed_points"] == 8
+
+
+@pytest.mark.parametrize("gate_name", _OVERLAP_GATES[:3])
+def test_compiled_resolve_overlaps_raises_when_the_rounds_do_not_settle(gate_name, monkeypatch):
+    from probseg.errors import FitError
+    from probseg.postprocess import fit_groups, resolve_overlaps
+
+    points, groups, actions = _overlap_scene(0)
+    fitted = fit_groups(points, groups)
+    gate = _overlap_gate(gate_name)
+    for numpy_only in (False, True):
+        with monkeypatch.context() as m:
+            if numpy_only:
+                _numpy_only(m)
+            with pytest.raises(FitError, match="did not settle within 4 rounds"):
+                resolve_overlaps(points, fitted, SegmentCriteria(max_overlap_rounds=4), gate)
+    # The last allowed round may resolve the last overlap.
+    fast, slow = _with_and_without_kernels(monkeypatch, resolve_overlaps, points, fitted,
+                                           SegmentCriteria(max_overlap_rounds=len(actions)), gate)
+    _assert_same_overlaps(fast.diagnostics, slow.diagnostics, gate_name)
+
+
+def test_resolve_overlaps_falls_back_to_the_numpy_loop(monkeypatch):
+    """Own gates, the EIF refit, untrusted points and a group the points lack take the numpy loop, as it was."""
+    import dataclasses
+
+    from probseg.errors import ShapeError
+    from probseg.gating import EuclideanGate
+    from probseg.postprocess import _resolve_overlaps_compiled, fit_groups, resolve_overlaps
+
+    class OwnGate(EuclideanGate):
+        pass
+
+    points, groups, _ = _overlap_scene(1)
+    criteria = SegmentCriteria()
+    fitted = fit_groups(points, groups)
+    cov = points.cov.copy()
+    cov[:, 0, 1] *= 1.0 + 1e-14  # within the fits' tolerance, but no longer exactly symmetric
+    untrusted = dataclasses.replace(points, cov=cov)
+    cases = [(points, OwnGate(0.05), "tls"), (points, None, "eif"), (untrusted, None, "tls")]
+    for pts, gate, fit in cases:
+        fit_in = fitted if fit == "tls" else fit_groups(pts, groups, "eif")
+        merge_gate = criteria.merge_gate if gate is None else gate
+        gap_gate = criteria.gap_gate if gate is None else gate
+        assert _resolve_overlaps_compiled(pts, fit_in, criteria, merge_gate, gap_gate, fit) is None
+        fast, slow = _with_and_without_kernels(monkeypatch, resolve_overlaps, pts, fit_in, criteria, gate, fit)
+        _assert_same_fitted(fast.items, slow.items, fit)
+        _assert_same_overlaps(fast.diagnostics, slow.diagnostics, fit)
+        assert slow.diagnostics["merged"] and slow.diagnostics["cut"]
+    # A group with a beam the points lack: the numpy loop's error once an overlap involves it, none before.
+    from probseg.geometry import Line
+    from probseg.postprocess import FittedGroup
+
+    stray = FittedGroup(np.array([400, 401, 402]), Line(1.0, 0.0))
+    for numpy_only in (False, True):
+        with monkeypatch.context() as m:
+            if numpy_only:
+                _numpy_only(m)
+            assert len(resolve_overlaps(points, [*fitted[:2], stray]).items) == 2
+            with pytest.raises(ShapeError):
+                resolve_overlaps(points, [*fitted[:2], FittedGroup(np.array([10, 11, 400]), Line(1.0, 0.0))])
+
+
+def test_joint_limits_equal_the_family_thresholds():
+    from probseg.gating import MahalanobisGate, _family_threshold
+    from probseg.postprocess import _joint_limits
+
+    for gate in (MahalanobisGate(), MahalanobisGate(alpha=0.001), MahalanobisGate(alpha=0.01, familywise=False)):
+        table = _joint_limits(gate, 1100)
+        assert table.size > 1100 and not table.flags.writeable
+        want = [_family_threshold(float(gate.alpha), bool(gate.familywise), n, 1) for n in range(1, table.size)]
+        np.testing.assert_array_equal(table[1:], want)
+
+
+def _spy_compiled_overlaps(monkeypatch):
+    """Counts the resolve_overlaps calls the kernel resolved with at least one event."""
+    from probseg import postprocess
+
+    resolved = []
+    inner = postprocess._resolve_overlaps_compiled
+
+    def spy(*args):
+        out = inner(*args)
+        if out is not None and out.diagnostics["events"]:
+            resolved.append(len(out.diagnostics["events"]))
+        return out
+
+    monkeypatch.setattr(postprocess, "_resolve_overlaps_compiled", spy)
+    return resolved
+
+
+def _assert_pipelines_alike_for_overlaps(scans, gate, monkeypatch):
+    """Every method on ``scans`` with the kernels, then on the numpy paths: the same segments and overlap stage."""
+    with monkeypatch.context() as m:
+        resolved = _spy_compiled_overlaps(m)
+        fast = {(meth, k): segment(s, meth, gate=gate, rng=np.random.default_rng(k))
+                for meth in METHODS for k, s in enumerate(scans)}
+    with monkeypatch.context() as m:
+        _numpy_only(m)
+        for (meth, k), result in fast.items():
+            label = f"{meth} {gate} scan {k}"
+            slow = segment(scans[k], meth, gate=gate, rng=np.random.default_rng(k))
+            _assert_same_results(result, slow, label)
+            _assert_same_overlaps(result.diagnostics["postprocess"]["resolve_overlaps"],
+                                  slow.diagnostics["postprocess"]["resolve_overlaps"], label)
+    return resolved
+
+
+@pytest.mark.parametrize("gate", [None, "mahalanobis"])
+def test_pipelines_resolve_overlaps_alike_with_and_without_the_kernel(gate, monkeypatch):
+    scans = [f.scan for world, seed in (("office", 31), ("random_polygons", 32))
+             for f in simulated_frames(world, 3, seed=seed)]
+    resolved = _assert_pipelines_alike_for_overlaps(scans, gate, monkeypatch)
+    assert len(resolved) >= 6 and sum(resolved) >= 50  # the kernel resolved overlaps, not the numpy loop
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("gate", [None, "mahalanobis"])
+def test_pipelines_resolve_overlaps_alike_on_csail(carmen_dir, gate, monkeypatch):
+    from probseg.evaluate.datasets import load_frames
+
+    scans = [f.scan for f in load_frames(carmen_dir / "csail-corrected.log.gz", 20)]
+    resolved = _assert_pipelines_alike_for_overlaps(scans, gate, monkeypatch)
+    assert len(resolved) >= 20 and sum(resolved) >= 500
