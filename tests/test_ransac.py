@@ -405,3 +405,28 @@ def test_compiled_draw_loop_gives_the_same_line_hypotheses(gate):
         np.testing.assert_array_equal(a.indices, b.indices)
         assert (a.line.rho, a.line.theta) == (b.line.rho, b.line.theta)
         np.testing.assert_allclose(a.line.cov, b.line.cov, rtol=1e-12, atol=0.0)
+
+
+@pytest.mark.parametrize("gate", [None, MahalanobisGate(alpha=0.05, model_sigma=0.01)])
+@pytest.mark.parametrize("connected", [True, False])
+def test_split_ransac_one_kernel_call_equals_one_call_per_coarse_group(gate, connected, monkeypatch):
+    """``ransac_subsets`` gives the groups, stops, trials and generator state of the per-group kernel calls."""
+    from probseg.evaluate.datasets import simulated_frames
+    from probseg.segmenters import ransac as ransac_module
+
+    seg = SplitRansac(connected=connected)
+    scenes = [ScanPoints.from_scan(f.scan) for w in ("office", "random_polygons") for f in simulated_frames(w, 3, seed=5)]
+    rng_one, rng_each = np.random.default_rng(12), np.random.default_rng(12)
+    one = [seg.groups(p, gate, rng_one) for p in scenes]
+    monkeypatch.setattr(ransac_module, "_ransac_compiled_subsets", lambda *args, **kwargs: None)
+    each = [seg.groups(p, gate, rng_each) for p in scenes]
+    for a, b in zip(one, each):
+        assert a.diagnostics["stops"] == b.diagnostics["stops"] and len(a.diagnostics["stops"]) > 1
+        assert a.diagnostics["trials"] == b.diagnostics["trials"]
+        assert a.diagnostics["degenerate_pairs"] == b.diagnostics["degenerate_pairs"]
+        assert len(a.groups) == len(b.groups) > 0
+        for ga, gb in zip(a.groups, b.groups):
+            np.testing.assert_array_equal(ga.indices, gb.indices)
+            assert (ga.line.rho, ga.line.theta) == (gb.line.rho, gb.line.theta)
+            np.testing.assert_array_equal(ga.line.cov, gb.line.cov)
+    assert rng_one.bit_generator.state == rng_each.bit_generator.state

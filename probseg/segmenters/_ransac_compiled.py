@@ -214,5 +214,47 @@ def ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, wind
         batch = batch_size
 
 
+@njit
+def ransac_subsets(xy, c4, ranges, flat, subset_bounds, rng, buf, pos, max_failures, min_points, window,
+                   batch_size, kind, threshold, per_metre, m2, limit, coincident, eif_coincident, step):
+    # ransac() on each subset flat[subset_bounds[s]:subset_bounds[s + 1]]
+    # in turn, drawing from one stream (SplitRansac's coarse groups): one
+    # call instead of one per coarse group. Returns (status, stops (S,),
+    # groups per subset (S,), member positions, group bounds, line params
+    # (G, 5), buf, pos, trials, degenerate); on a status other than OK the
+    # caller puts the generator back and runs the subsets one by one.
+    n_subsets = subset_bounds.size - 1
+    members = np.empty(flat.size, dtype=np.intp)
+    bounds = np.zeros(flat.size + 1, dtype=np.intp)
+    params = np.empty((flat.size, 5))
+    stops = np.empty(n_subsets, dtype=np.intp)
+    groups_of = np.zeros(n_subsets, dtype=np.intp)
+    n_members = 0
+    n_groups = 0
+    trials = 0
+    degenerate = 0
+    for s in range(n_subsets):
+        subset = flat[subset_bounds[s]:subset_bounds[s + 1]]
+        status, stop, sub_members, sub_bounds, sub_params, sub_groups, buf, pos, sub_trials, sub_degenerate = \
+            ransac(xy, c4, ranges, subset, rng, buf, pos, max_failures, min_points, window, batch_size,
+                   kind, threshold, per_metre, m2, limit, coincident, eif_coincident, step)
+        if status != OK:
+            return (status, stops, groups_of, members[:n_members], bounds[:n_groups + 1], params[:n_groups],
+                    buf, pos, trials, degenerate)
+        for g in range(sub_groups):
+            for q in range(sub_bounds[g], sub_bounds[g + 1]):
+                members[n_members] = sub_members[q]
+                n_members += 1
+            bounds[n_groups + 1] = n_members
+            params[n_groups] = sub_params[g]
+            n_groups += 1
+        stops[s] = stop
+        groups_of[s] = sub_groups
+        trials += sub_trials
+        degenerate += sub_degenerate
+    return (OK, stops, groups_of, members[:n_members].copy(), bounds[:n_groups + 1].copy(),
+            params[:n_groups].copy(), buf, pos, trials, degenerate)
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"ransac": ransac}
+KERNELS = {"ransac": ransac, "ransac_subsets": ransac_subsets}

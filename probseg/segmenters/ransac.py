@@ -350,6 +350,56 @@ def _ransac_compiled_run(
     return found, ("too_few_points" if stop == _compiled.RANSAC_TOO_FEW_POINTS else "max_failures")
 
 
+def _ransac_compiled_subsets(
+    points: ScanPoints, subsets: list[np.ndarray], gate: Gate, max_failures: int, min_points: int,
+    window: int | None, refit: bool, stream: _UniformStream, batch_size: int, counters: _Counters, trusted: bool,
+    connected: bool,
+) -> tuple[list[tuple[np.ndarray, Line]], list[str]] | None:
+    """:func:`_ransac` on each subset in turn, from one stream, in one kernel call; None to run them one by one.
+
+    RANSAC with split calls RANSAC once per coarse group (7 a csail scan),
+    and each call's Python around the kernel cost about 30 µs. The kernel
+    (``ransac_subsets``) runs the same loop on every subset, so the groups,
+    the draws and the generator's final state are those of the calls one by
+    one. None under the conditions of :func:`_ransac_compiled_run`, and
+    where the kernel met a value it cannot judge: the generator and the
+    stream are then put back as they were.
+    """
+    k = _compiled.kernels("ransac")
+    if k is None or refit or not subsets or any(not s.size for s in subsets):
+        return None
+    kernel_gate = _compiled.gate_parameters(gate)
+    if kernel_gate is None or (type(gate) is MahalanobisGate and not trusted):
+        return None
+    kind, threshold, per_metre, m2, limit = kernel_gate
+    rng = stream.rng
+    state = rng.bit_generator.state
+    flat = np.concatenate(subsets).astype(np.intp, copy=False)
+    subset_bounds = np.zeros(len(subsets) + 1, dtype=np.intp)
+    np.cumsum([s.size for s in subsets], out=subset_bounds[1:])
+    out = k["ransac_subsets"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
+                              np.ascontiguousarray(points.polar[:, 0]), flat, subset_bounds, rng,
+                              np.ascontiguousarray(stream.buf, dtype=np.float64), int(stream.pos),
+                              int(max_failures), int(min_points), -1 if window is None else int(window),
+                              int(batch_size), kind, float(threshold), float(per_metre), m2, limit, _COINCIDENT,
+                              64.0 * float(np.finfo(float).eps), run_step(gate) if connected else 0)
+    status, stop_codes, _, members, bounds, params, buf, pos, trials, degenerate = out
+    if status != _compiled.OK:
+        rng.bit_generator.state = state
+        return None
+    stream.buf, stream.pos = buf, int(pos)
+    counters.trials += int(trials)
+    counters.degenerate += int(degenerate)
+    b = bounds.tolist()
+    found = []
+    for g in range(len(b) - 1):
+        rho, theta, c00, c01, c11 = params[g].tolist()
+        found.append((members[b[g]:b[g + 1]].copy(), Line(rho, theta, np.array([[c00, c01], [c01, c11]]))))
+    stops = ["too_few_points" if code == _compiled.RANSAC_TOO_FEW_POINTS else "max_failures"
+             for code in stop_codes.tolist()]
+    return found, stops
+
+
 def _refit(
     points: ScanPoints, subset: np.ndarray, idx: np.ndarray, members: np.ndarray, line: Line, gate: Gate,
     min_points: int, counters: _Counters, X: np.ndarray, Y: np.ndarray, R: np.ndarray, S3: np.ndarray | None,
@@ -662,12 +712,18 @@ class SplitRansac(_RansacCommon):
         found: list[tuple[np.ndarray, Line]] = []
         stops: list[str] = []
         trusted = gate.needs_variance and _trusted_points(points.xy, points.cov)
-        for a, b in zip(V[:-1].tolist(), V[1:].tolist()):
-            part, stop = _ransac(points, np.arange(a, b + 1), gate, self.max_failures, self.min_points,
-                                 self.pair_window, self.refit, stream, self.batch_size, counters, trusted,
-                                 self.connected)
-            found.extend(part)
-            stops.append(stop)
+        subsets = [np.arange(a, b + 1) for a, b in zip(V[:-1].tolist(), V[1:].tolist())]
+        fast = _ransac_compiled_subsets(points, subsets, gate, self.max_failures, self.min_points,
+                                        self.pair_window, self.refit, stream, self.batch_size, counters,
+                                        trusted, self.connected)
+        if fast is not None:
+            found, stops = fast
+        else:
+            for subset in subsets:
+                part, stop = _ransac(points, subset, gate, self.max_failures, self.min_points, self.pair_window,
+                                     self.refit, stream, self.batch_size, counters, trusted, self.connected)
+                found.extend(part)
+                stops.append(stop)
         diagnostics: dict[str, Any] = {
             "trials": counters.trials,
             "max_failures": self.max_failures,
