@@ -418,7 +418,10 @@ def test_split_ransac_one_kernel_call_equals_one_call_per_coarse_group(gate, con
     scenes = [ScanPoints.from_scan(f.scan) for w in ("office", "random_polygons") for f in simulated_frames(w, 3, seed=5)]
     rng_one, rng_each = np.random.default_rng(12), np.random.default_rng(12)
     one = [seg.groups(p, gate, rng_one) for p in scenes]
-    monkeypatch.setattr(ransac_module, "_ransac_compiled_subsets", lambda *args, **kwargs: None)
+    # Only the single-group calls of the per-group loop reach the kernel.
+    together = ransac_module._ransac_compiled_subsets
+    monkeypatch.setattr(ransac_module, "_ransac_compiled_subsets",
+                        lambda points, subsets, *args: None if len(subsets) > 1 else together(points, subsets, *args))
     each = [seg.groups(p, gate, rng_each) for p in scenes]
     for a, b in zip(one, each):
         assert a.diagnostics["stops"] == b.diagnostics["stops"] and len(a.diagnostics["stops"]) > 1

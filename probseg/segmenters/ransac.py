@@ -320,34 +320,9 @@ def _ransac_compiled_run(
     stream are then put back as they were, and the numpy loop raises the
     error that names the value.
     """
-    k = _compiled.kernels("ransac")
-    if k is None or refit or not subset.size:
-        return None
-    kernel_gate = _compiled.gate_parameters(gate)
-    if kernel_gate is None or (type(gate) is MahalanobisGate and not trusted):
-        return None
-    kind, threshold, per_metre, m2, limit = kernel_gate
-    rng = stream.rng
-    state = rng.bit_generator.state
-    out = k["ransac"](np.ascontiguousarray(points.xy), np.ascontiguousarray(points.cov.reshape(-1, 4)),
-                      np.ascontiguousarray(points.polar[:, 0]), np.ascontiguousarray(subset, dtype=np.intp), rng,
-                      np.ascontiguousarray(stream.buf, dtype=np.float64), int(stream.pos), int(max_failures),
-                      int(min_points), -1 if window is None else int(window), int(batch_size), kind,
-                      float(threshold), float(per_metre), m2, limit, _COINCIDENT, 64.0 * float(np.finfo(float).eps),
-                      run_step(gate) if connected else 0)
-    status, stop, members, bounds, params, n_groups, buf, pos, trials, degenerate = out
-    if status != _compiled.OK:
-        rng.bit_generator.state = state
-        return None
-    stream.buf, stream.pos = buf, int(pos)
-    counters.trials += int(trials)
-    counters.degenerate += int(degenerate)
-    b = bounds[:n_groups + 1].tolist()
-    found = []
-    for g in range(n_groups):
-        rho, theta, c00, c01, c11 = params[g].tolist()
-        found.append((members[b[g]:b[g + 1]].copy(), Line(rho, theta, np.array([[c00, c01], [c01, c11]]))))
-    return found, ("too_few_points" if stop == _compiled.RANSAC_TOO_FEW_POINTS else "max_failures")
+    fast = _ransac_compiled_subsets(points, [subset], gate, max_failures, min_points, window, refit, stream,
+                                    batch_size, counters, trusted, connected)
+    return None if fast is None else (fast[0], fast[1][0])
 
 
 def _ransac_compiled_subsets(
