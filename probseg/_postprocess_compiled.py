@@ -1216,14 +1216,16 @@ def _union_verdict(x, y, xy, c4, ranges, bearings, beams, u, mkind, mthreshold, 
 
 
 @njit
-def _refit_into(x, y, c4, members, eps, pool, rec_i, rec_f, counts):
-    # The TLS refit of members as a new group (_new_group); ok False where
-    # _tls_trusted would raise.
+def _refit_into(x, y, c4, members, eps, pool, rec_i, rec_f, counts, replacement, n_rep):
+    # The TLS refit of members as a new group (_new_group), the resolution's
+    # replacement number n_rep; returns the count of replacements after it.
+    # ok False (nothing recorded) where _tls_trusted would raise.
     ok, rho, theta, p11, p12, p22 = tls(x, y, c4, members, members.size, eps)
     if ok != 1:
-        return False, pool, rec_i, rec_f, -1
+        return False, pool, rec_i, rec_f, n_rep
     pool, rec_i, rec_f, g = _new_group(pool, rec_i, rec_f, counts, members, rho, theta, p11, p12, p22)
-    return True, pool, rec_i, rec_f, g
+    replacement[n_rep] = g
+    return True, pool, rec_i, rec_f, n_rep + 1
 
 
 @njit
@@ -1412,12 +1414,11 @@ def overlap_rounds(xy, c4, ranges, bearings, beams, group_beams, bounds, rho_the
                         removed[n_rem:n_rem + piece.size] = piece
                         n_rem += piece.size
                         continue
-                    ok, pool, rec_i, rec_f, replacement[n_rep] = _refit_into(x, y, c4, piece, eps, pool, rec_i,
-                                                                             rec_f, counts)
+                    ok, pool, rec_i, rec_f, n_rep = _refit_into(x, y, c4, piece, eps, pool, rec_i, rec_f, counts,
+                                                                replacement, n_rep)
                     if not ok:
                         status = UNJUDGED
                         break
-                    n_rep += 1
                 if status != OK:
                     break
                 events[n_ev, 0] = 1
@@ -1434,12 +1435,11 @@ def overlap_rounds(xy, c4, ranges, bearings, beams, group_beams, bounds, rho_the
                 keep_a, keep_b = pa[:ka].copy(), pb[kb:].copy()
                 n_rem = _division_lost(u, keep_a, keep_b, beams, s, removed, n_rem)
                 for piece in (keep_a, keep_b):
-                    ok, pool, rec_i, rec_f, replacement[n_rep] = _refit_into(x, y, c4, piece, eps, pool, rec_i,
-                                                                             rec_f, counts)
+                    ok, pool, rec_i, rec_f, n_rep = _refit_into(x, y, c4, piece, eps, pool, rec_i, rec_f, counts,
+                                                                replacement, n_rep)
                     if not ok:
                         status = UNJUDGED
                         break
-                    n_rep += 1
                 if status != OK:
                     break
                 events[n_ev, 0] = 2
