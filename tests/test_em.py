@@ -210,7 +210,7 @@ def test_exit_conditions_and_model_management():
     g = EM(max_ep_mean=0.0, max_ep_maxima=0, max_iterations=15, max_convergences=50).groups(pts, rng=0)
     d = g.diagnostics
     assert d["stopped_by"] == "max_iterations" and d["iterations"] >= 15
-    assert d["lines_added"] == 3 * (d["convergences"] - 1)
+    assert d["lines_added"] == 3 * (d["convergences"] - 1) + d["run_lines_added"]
     g = EM(max_ep_mean=0.0, max_ep_maxima=0, max_iterations=1000, max_convergences=2).groups(pts, rng=0)
     assert g.diagnostics["stopped_by"] == "max_convergences" and g.diagnostics["convergences"] == 2
     g = EM(max_ep_mean=0.0, max_ep_maxima=0, max_iterations=1000, max_convergences=1000,
@@ -412,3 +412,55 @@ def test_compiled_em_passes_equal_the_numpy_passes(with_cov):
             np.testing.assert_allclose(a.responsibilities, b.responsibilities, rtol=1e-8, atol=1e-14)
             np.testing.assert_allclose(a.phantom, b.phantom, rtol=1e-8, atol=1e-14)
             np.testing.assert_allclose(a.history, b.history, rtol=1e-10, atol=1e-12)
+
+
+def test_phantom_run_lines_fit_each_piece_of_each_run():
+    """One TLS line per piece of consecutive unexplained points; short pieces and other runs apart."""
+    from probseg.segmenters.em import _phantom_run_lines
+
+    rng = np.random.default_rng(3)
+    x = np.linspace(0.0, 3.0, 40)
+    wall = np.column_stack((x, 2.0 + 0.3 * x + rng.normal(0.0, 0.002, x.size)))  # y = 2 + 0.3 x
+    unexplained = np.zeros(40, dtype=bool)
+    unexplained[0:14] = True   # one run: pieces of 7 and 7
+    unexplained[20:24] = True  # a run of 4: below min_points
+    unexplained[30:39] = True  # a run of 9: a piece of 7 and one of 2 (skipped)
+    lines = _phantom_run_lines(wall, unexplained, 5, 7)
+    assert lines.shape == (3, 2)
+    normal = np.array([-0.3, 1.0]) / np.hypot(0.3, 1.0)
+    for (rho, theta), piece in zip(lines, (slice(0, 7), slice(7, 14), slice(30, 37))):
+        n = np.array([np.cos(theta), np.sin(theta)])
+        assert abs(abs(n @ normal) - 1.0) < 1e-3  # the wall's direction, to noise over half a metre
+        # The total least squares line of its own points: through their mean, normal of the smallest eigenvalue.
+        own = wall[piece]
+        _, vectors = np.linalg.eigh(np.cov(own.T))
+        assert abs(abs(n @ vectors[:, 0]) - 1.0) < 1e-12
+        assert abs(own.mean(axis=0) @ n - rho) < 1e-12
+    # Points all at one spot define no line; nothing unexplained, no line.
+    assert _phantom_run_lines(np.ones((8, 2)), np.ones(8, dtype=bool), 5, 7).shape == (0, 2)
+    assert _phantom_run_lines(wall, np.zeros(40, dtype=bool), 5, 7).shape == (0, 2)
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2.5, True, "7"])
+def test_seed_runs_must_be_an_integer_of_at_least_two(bad):
+    with pytest.raises(ConfigError, match="seed_runs"):
+        EM(seed_runs=bad)
+
+
+def test_seed_runs_find_the_walls_the_random_lines_miss():
+    """On many-walled random polygons the run seeds find more walls than the thesis's random lines alone."""
+    from probseg.evaluate import truth_metrics
+    from probseg.evaluate.datasets import simulated_frames
+    from probseg.pipeline import segment
+
+    found = {None: 0, 7: 0}
+    walls = 0
+    for frame in simulated_frames("random_polygons", 12, seed=8):
+        for runs in found:
+            result = segment(frame.scan, "em", rng=np.random.default_rng(0), seed_runs=runs)
+            m = truth_metrics(result.segments, frame.truth.segments, min_length=0.5, min_hits=10,
+                              covariance_alpha=0.0027)
+            found[runs] += m.n_detected
+        walls += m.n_truth
+    assert walls > 50
+    assert found[7] > found[None] + 0.2 * walls, (found, walls)

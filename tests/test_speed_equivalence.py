@@ -65,7 +65,7 @@ REFERENCE_PARAMS = {"split_merge": {"two_line_test": False},
                     "split_ransac": {"pair_window": None, "connected": False, "omega": 0.8},
                     "hough_revote": {"connected": False},
                     "hough_neighbour": {"vote_threshold": 10, "connectivity": 8, "drop_repeats": False},
-                    "em": {"conv_diff": 0.01, "ep_mean_points": None}}
+                    "em": {"conv_diff": 0.01, "ep_mean_points": None, "seed_runs": None}}
 
 DATA = Path(__file__).resolve().parent / "data"
 SIM_REFERENCE = DATA / "speed_reference.npz"

@@ -543,6 +543,44 @@ def _random_lines(xy: np.ndarray, k: int, rng: np.random.Generator, seeds: np.nd
     return np.column_stack((rho, theta))
 
 
+def _phantom_run_lines(xy: np.ndarray, unexplained: np.ndarray, min_points: int, piece: int) -> np.ndarray:
+    """The TLS line of each piece of a run of unexplained points, as (k, 2) ``(rho, theta)``.
+
+    A run is a stretch of consecutive positions (scan order) whose most
+    likely model is the phantom; it is cut into pieces of ``piece`` points
+    from its start, and the pieces of at least ``min_points`` points (not
+    all at one spot) each give a line: the normal of the smallest
+    eigenvalue of the piece's scatter (the M-step's eigenproblem, eqs. 65-75,
+    with unit weights).
+    """
+    pos = np.flatnonzero(unexplained)
+    if pos.size < min_points:
+        return np.zeros((0, 2))
+    run_id = np.concatenate(([0], np.cumsum(np.diff(pos) > 1)))
+    # The place of each point in its run, then its piece: pieces never span two runs.
+    starts = np.flatnonzero(np.r_[True, run_id[1:] != run_id[:-1]])
+    place = np.arange(pos.size) - np.repeat(starts, np.diff(np.r_[starts, pos.size]))
+    piece_id = np.concatenate(([0], np.cumsum((run_id[1:] != run_id[:-1]) | (place[1:] % piece == 0))))
+    size = np.bincount(piece_id)
+    keep = size[piece_id] >= min_points
+    pos, piece_id = pos[keep], piece_id[keep]
+    if not pos.size:
+        return np.zeros((0, 2))
+    _, piece_id = np.unique(piece_id, return_inverse=True)
+    count = np.bincount(piece_id).astype(float)
+    P = xy[pos]
+    mean = np.column_stack([np.bincount(piece_id, P[:, k]) for k in (0, 1)]) / count[:, None]
+    Q = P - mean[piece_id]
+    sxx = np.bincount(piece_id, Q[:, 0] * Q[:, 0])
+    sxy = np.bincount(piece_id, Q[:, 0] * Q[:, 1])
+    syy = np.bincount(piece_id, Q[:, 1] * Q[:, 1])
+    spread = sxx + syy > 0.0
+    # The direction of the largest eigenvalue of [[sxx, sxy], [sxy, syy]]; the normal is a quarter turn on.
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
+    rho = mean[:, 0] * np.cos(theta) + mean[:, 1] * np.sin(theta)
+    return np.column_stack((rho, theta))[spread]
+
+
 def _line_information_cov(xy: np.ndarray, cov: np.ndarray, w: np.ndarray, rho: float, theta: float,
                           model_sigma: float) -> np.ndarray | None:
     """Covariance of a responsibility-weighted line: inverse EIF information (eqs. 33-38).
@@ -607,6 +645,25 @@ class EM:
         explain. ``False`` draws from all points (the thesis). The thesis
         rejects a *systematic* search for new lines as too slow (§5.5);
         this costs nothing, since the phantom expectations are at hand.
+    seed_runs : int, optional
+        After each convergence, also add one line per piece of ``seed_runs``
+        consecutive unexplained points (a run of points whose most likely
+        model is the phantom, cut into pieces from its start; pieces below
+        ``min_points`` skipped): the piece's TLS line
+        (:func:`_phantom_run_lines`). Not in the thesis, whose fixed
+        ``num_new_lines`` random lines leave a scan of many short walls
+        mostly unexplained when §8.1's 20 iterations run out: on the random
+        polygons (3 to 60 edges) EM stopped after about 5 convergences with
+        11.6 segments a scan for 14.1 walls of 10 or more hits. Measured
+        (issue #4 acceptance, TP / FP, Euclidean gate), ``None`` → 7: random
+        polygons 0.461 / 0.133 → 0.882 / 0.101, laboratory TP 0.992 →
+        1.000, office FP 0.020 → 0.015; pieces of 5 gave 0.868 / 0.087, of 10
+        0.860 / 0.120, whole runs 0.600 / 0.125 (a run over a corner seeds
+        one line for two walls). On the first 60 scans of aces / csail /
+        intel / freiburg-079 the ray coverage 0.403 / 0.678 / 0.644 / 0.559 →
+        0.407 / 0.697 / 0.652 / 0.592, the ray RMSE 0.095 / 0.712 / 0.041 /
+        0.155 → 0.074 / 0.711 / 0.038 / 0.134 m; 4.5 → 5.1 ms a csail scan.
+        ``None`` adds the random lines only.
     max_iterations : int
         Max. Iterations (§8.1: 20). Checked at convergences only.
     max_convergences : int
@@ -679,6 +736,7 @@ class EM:
     num_new_lines: int = 3
     pair_span: int | None = 5
     seed_from_phantom: bool = True
+    seed_runs: int | None = 7
     max_iterations: int = 20
     max_convergences: int = 10
     conv_diff: float = 0.025
@@ -720,6 +778,9 @@ class EM:
             raise ConfigError(f"EM.ep_mean_points must be None or an integer >= 1, got {self.ep_mean_points!r}")
         if self.pair_span is not None and (int(self.pair_span) != self.pair_span or self.pair_span < 1):
             raise ConfigError(f"EM.pair_span must be None or an integer >= 1, got {self.pair_span!r}")
+        if self.seed_runs is not None and (isinstance(self.seed_runs, bool) or int(self.seed_runs) != self.seed_runs
+                                           or self.seed_runs < 2):
+            raise ConfigError(f"EM.seed_runs must be None or an integer >= 2, got {self.seed_runs!r}")
         if not (0.0 < self.covered_share <= 1.0):
             raise ConfigError(f"EM.covered_share must be in (0, 1], got {self.covered_share!r}")
         if not (0.0 <= self.min_responsibility <= 1.0):
@@ -767,7 +828,8 @@ class EM:
             ``max_iterations``, ``max_convergences``, ``iteration_cap`` or
             ``no_points``), ``final_iterations`` (passes of the last,
             per-point-variance stage; 0 without it), ``ep_mean`` and ``n_ep_maxima`` per convergence,
-            ``n_initial_lines``, ``lines_added``, ``dropped_zero``,
+            ``n_initial_lines``, ``lines_added`` (``run_lines_added`` of them
+            from :attr:`seed_runs`), ``dropped_zero``,
             ``dropped_equal``, ``dropped_covered``, ``dropped_min_voted``, ``lines`` (final
             ``(rho, theta)``, normal form), ``responsibilities`` (N, J),
             ``phantom`` (N,), ``discarded_groups`` (lines with too few
@@ -792,7 +854,7 @@ class EM:
                         sigma_floor=floor)
         model = self._initial_model(xy, rng)
         diag: dict[str, Any] = {"n_initial_lines": int(model.shape[0]), "ep_mean": [], "n_ep_maxima": [],
-                                "lines_added": 0, "dropped_zero": 0, "dropped_equal": 0, "dropped_covered": 0,
+                                "lines_added": 0, "run_lines_added": 0, "dropped_zero": 0, "dropped_equal": 0, "dropped_covered": 0,
                                 "dropped_min_voted": 0}
         passes = convergences = 0
         stopped_by = "no_points" if n == 0 else ""
@@ -846,8 +908,13 @@ class EM:
             theta = np.arctan2(alpha[:, 1], alpha[:, 0])
             model = np.column_stack((beta, theta))
             if not stopped_by:
-                seeds = np.flatnonzero(Ep >= (E.max(axis=1) if beta.size else 0.0)) if self.seed_from_phantom else None
+                unexplained = Ep >= (E.max(axis=1) if beta.size else 0.0)
+                seeds = np.flatnonzero(unexplained) if self.seed_from_phantom else None
                 new = _random_lines(xy, self.num_new_lines, rng, seeds, self.pair_span)
+                if self.seed_runs is not None:
+                    runs = _phantom_run_lines(xy, unexplained, self.min_points, self.seed_runs)
+                    diag["run_lines_added"] += int(runs.shape[0])
+                    new = np.concatenate((runs, new))
                 diag["lines_added"] += int(new.shape[0])
                 model = np.concatenate((model, new))
         diag["final_iterations"] = 0
