@@ -1583,6 +1583,18 @@ def _refine_rounds_compiled(points: ScanPoints, members: list[np.ndarray], crite
     return StageResult(tuple(arrays), {"n_refined": int(n_moved), "refined_indices": lost})
 
 
+def _refit_changed(points: ScanPoints, fitted: Sequence[FittedGroup], members: Sequence[np.ndarray],
+                   fit: str) -> tuple[FittedGroup, ...]:
+    """``members`` as fitted groups: those of ``fitted`` with the same members as they are, the others fitted.
+
+    After :func:`refine_ends` only the groups whose ends moved need a new line.
+    """
+    kept = {g.indices.tobytes(): g for g in fitted}
+    changed = [a for a in members if a.tobytes() not in kept]
+    refits = iter(_fit_located(points, *_flatten(points, changed), fit) if changed else ())
+    return tuple(kept[a.tobytes()] if a.tobytes() in kept else next(refits) for a in members)
+
+
 def _flatten_positions(pieces: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Position arrays laid out as :func:`_flatten` does: ``(flat, bounds)``."""
     return np.concatenate(pieces).astype(np.intp, copy=False), _sized(pieces)
@@ -2274,8 +2286,7 @@ def postprocess(
     # between the copies (corridor FP 0.000 -> 0.038 when it ran before).
     refined = _refine_ends(points, [g.indices for g in overlaps.items], criteria, gate)
     if refined.diagnostics["n_refined"]:
-        r_flat, r_bounds = _flatten(points, refined.items)
-        overlaps = StageResult(_fit_located(points, r_flat, r_bounds, fit), overlaps.diagnostics)
+        overlaps = StageResult(_refit_changed(points, overlaps.items, refined.items, fit), overlaps.diagnostics)
     if len(overlaps.items) == len(fitted) and all(a is b for a, b in zip(overlaps.items, fitted)):
         segments = _endpoints(points, overlaps.items, flat, bounds, criteria.extreme_search) if fitted else ()
     else:
