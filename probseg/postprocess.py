@@ -48,7 +48,7 @@ from .gating import (EuclideanGate, Gate, MahalanobisGate, _chi2_table, _family_
 from .gaussian import ScanPoints, point_line_residual_variance
 from .geometry import Line, Segment, normalize_line
 from .preprocess import _cos_deg, spacing_excess
-from .segmenters.base import PointGroup
+from .segmenters.base import PointGroup, first_distinct
 
 __all__ = [
     "SegmentCriteria",
@@ -619,14 +619,8 @@ def _drop_duplicates(arrays: Sequence[np.ndarray]) -> tuple[list[np.ndarray], in
     stage would merge it into, or erase it against, its twin, at the price
     of a refit and a merge test each.
     """
-    seen: set[bytes] = set()
-    out = []
-    for a in arrays:
-        key = a.tobytes()
-        if key not in seen:
-            seen.add(key)
-            out.append(a)
-    return out, len(arrays) - len(out)
+    keep = first_distinct(arrays)
+    return [arrays[k] for k in keep], len(arrays) - len(keep)
 
 
 # -- stage 2b: shared corners ------------------------------------------------------

@@ -420,12 +420,19 @@ def test_phantom_run_lines_fit_each_piece_of_each_run():
 
     rng = np.random.default_rng(3)
     x = np.linspace(0.0, 3.0, 40)
-    wall = np.column_stack((x, 2.0 + 0.3 * x + rng.normal(0.0, 0.002, x.size)))  # y = 2 + 0.3 x
+    xy = np.column_stack((x, 2.0 + 0.3 * x + rng.normal(0.0, 0.002, x.size)))  # y = 2 + 0.3 x
+
+    def as_points(xy):
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        return ScanPoints.from_polar(r, np.arctan2(xy[:, 1], xy[:, 0]), SICK_LMS200.polar_covariances(r))
+
+    points = as_points(xy)
+    wall = points.xy
     unexplained = np.zeros(40, dtype=bool)
     unexplained[0:14] = True   # one run: pieces of 7 and 7
     unexplained[20:24] = True  # a run of 4: below min_points
     unexplained[30:39] = True  # a run of 9: a piece of 7 and one of 2 (skipped)
-    lines = _phantom_run_lines(wall, unexplained, 5, 7)
+    lines = _phantom_run_lines(points, unexplained, 5, 7)
     assert lines.shape == (3, 2)
     normal = np.array([-0.3, 1.0]) / np.hypot(0.3, 1.0)
     for (rho, theta), piece in zip(lines, (slice(0, 7), slice(7, 14), slice(30, 37))):
@@ -437,8 +444,8 @@ def test_phantom_run_lines_fit_each_piece_of_each_run():
         assert abs(abs(n @ vectors[:, 0]) - 1.0) < 1e-12
         assert abs(own.mean(axis=0) @ n - rho) < 1e-12
     # Points all at one spot define no line; nothing unexplained, no line.
-    assert _phantom_run_lines(np.ones((8, 2)), np.ones(8, dtype=bool), 5, 7).shape == (0, 2)
-    assert _phantom_run_lines(wall, np.zeros(40, dtype=bool), 5, 7).shape == (0, 2)
+    assert _phantom_run_lines(as_points(np.ones((8, 2))), np.ones(8, dtype=bool), 5, 7).shape == (0, 2)
+    assert _phantom_run_lines(points, np.zeros(40, dtype=bool), 5, 7).shape == (0, 2)
 
 
 @pytest.mark.parametrize("bad", [0, 1, 2.5, True, "7"])

@@ -10,7 +10,7 @@ Hough cell, an EM model line), which postprocessing may use as a start.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from ..gating import Gate
 from ..gaussian import ScanPoints
 from ..geometry import Line
 
-__all__ = ["PointGroup", "Grouping", "Segmenter", "as_generator", "run_step"]
+__all__ = ["PointGroup", "Grouping", "Segmenter", "as_generator", "first_distinct", "run_step"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +116,23 @@ def as_generator(rng: Any) -> np.random.Generator:
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng >= 0:
         return np.random.default_rng(int(rng))
     raise ConfigError(f"rng must be None, a non-negative integer seed or a numpy Generator, got {rng!r}")
+
+
+def first_distinct(arrays: Sequence[np.ndarray]) -> list[int]:
+    """Positions of the arrays whose bytes no earlier array has: the first of equal ones, in order.
+
+    One group of points handed over twice adds nothing: Hough by
+    neighbourship's candidates and the postprocessing's pieces drop repeats
+    with this.
+    """
+    seen: set[bytes] = set()
+    out = []
+    for k, a in enumerate(arrays):
+        key = a.tobytes()
+        if key not in seen:
+            seen.add(key)
+            out.append(k)
+    return out
 
 
 def run_step(gate: Gate) -> int:

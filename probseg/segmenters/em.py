@@ -543,16 +543,18 @@ def _random_lines(xy: np.ndarray, k: int, rng: np.random.Generator, seeds: np.nd
     return np.column_stack((rho, theta))
 
 
-def _phantom_run_lines(xy: np.ndarray, unexplained: np.ndarray, min_points: int, piece: int) -> np.ndarray:
+def _phantom_run_lines(points: ScanPoints, unexplained: np.ndarray, min_points: int, piece: int) -> np.ndarray:
     """The TLS line of each piece of a run of unexplained points, as (k, 2) ``(rho, theta)``.
 
     A run is a stretch of consecutive positions (scan order) whose most
     likely model is the phantom; it is cut into pieces of ``piece`` points
     from its start, and the pieces of at least ``min_points`` points (not
-    all at one spot) each give a line: the normal of the smallest
-    eigenvalue of the piece's scatter (the M-step's eigenproblem, eqs. 65-75,
-    with unit weights).
+    all at one spot) each give a line: eq. 76's total least squares, the
+    M-step's eigenproblem (eqs. 65-75) with unit weights
+    (:func:`probseg.postprocess._tls_lines`).
     """
+    from ..postprocess import _tls_lines  # the batched TLS of §6.2, without covariances
+
     pos = np.flatnonzero(unexplained)
     if pos.size < min_points:
         return np.zeros((0, 2))
@@ -561,24 +563,14 @@ def _phantom_run_lines(xy: np.ndarray, unexplained: np.ndarray, min_points: int,
     starts = np.flatnonzero(np.r_[True, run_id[1:] != run_id[:-1]])
     place = np.arange(pos.size) - np.repeat(starts, np.diff(np.r_[starts, pos.size]))
     piece_id = np.concatenate(([0], np.cumsum((run_id[1:] != run_id[:-1]) | (place[1:] % piece == 0))))
-    size = np.bincount(piece_id)
-    keep = size[piece_id] >= min_points
+    keep = np.bincount(piece_id)[piece_id] >= min_points
     pos, piece_id = pos[keep], piece_id[keep]
     if not pos.size:
         return np.zeros((0, 2))
-    _, piece_id = np.unique(piece_id, return_inverse=True)
-    count = np.bincount(piece_id).astype(float)
-    P = xy[pos]
-    mean = np.column_stack([np.bincount(piece_id, P[:, k]) for k in (0, 1)]) / count[:, None]
-    Q = P - mean[piece_id]
-    sxx = np.bincount(piece_id, Q[:, 0] * Q[:, 0])
-    sxy = np.bincount(piece_id, Q[:, 0] * Q[:, 1])
-    syy = np.bincount(piece_id, Q[:, 1] * Q[:, 1])
-    spread = sxx + syy > 0.0
-    # The direction of the largest eigenvalue of [[sxx, sxy], [sxy, syy]]; the normal is a quarter turn on.
-    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * np.pi
-    rho = mean[:, 0] * np.cos(theta) + mean[:, 1] * np.sin(theta)
-    return np.column_stack((rho, theta))[spread]
+    sizes = np.unique(piece_id, return_counts=True)[1]
+    rho, theta = _tls_lines(points, pos, np.concatenate(([0], np.cumsum(sizes))))
+    lines = np.column_stack((rho, theta))
+    return lines[np.isfinite(rho)]
 
 
 def _line_information_cov(xy: np.ndarray, cov: np.ndarray, w: np.ndarray, rho: float, theta: float,
@@ -854,8 +846,8 @@ class EM:
                         sigma_floor=floor)
         model = self._initial_model(xy, rng)
         diag: dict[str, Any] = {"n_initial_lines": int(model.shape[0]), "ep_mean": [], "n_ep_maxima": [],
-                                "lines_added": 0, "run_lines_added": 0, "dropped_zero": 0, "dropped_equal": 0, "dropped_covered": 0,
-                                "dropped_min_voted": 0}
+                                "lines_added": 0, "run_lines_added": 0, "dropped_zero": 0, "dropped_equal": 0,
+                                "dropped_covered": 0, "dropped_min_voted": 0}
         passes = convergences = 0
         stopped_by = "no_points" if n == 0 else ""
         while n and not stopped_by:
@@ -912,7 +904,7 @@ class EM:
                 seeds = np.flatnonzero(unexplained) if self.seed_from_phantom else None
                 new = _random_lines(xy, self.num_new_lines, rng, seeds, self.pair_span)
                 if self.seed_runs is not None:
-                    runs = _phantom_run_lines(xy, unexplained, self.min_points, self.seed_runs)
+                    runs = _phantom_run_lines(points, unexplained, self.min_points, self.seed_runs)
                     diag["run_lines_added"] += int(runs.shape[0])
                     new = np.concatenate((runs, new))
                 diag["lines_added"] += int(new.shape[0])

@@ -46,7 +46,7 @@ from ..gating import EuclideanGate, Gate
 from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
 from .. import _compiled
-from .base import Grouping, PointGroup, run_step
+from .base import Grouping, PointGroup, first_distinct, run_step
 
 __all__ = [
     "hough_accumulator",
@@ -500,27 +500,6 @@ def _one_spot_each(points: ScanPoints, sets: list[np.ndarray]) -> list[bool]:
     return np.logical_and.reduceat(same, starts).tolist()
 
 
-def _distinct_point_sets(ids: list[int], sets: list[np.ndarray]) -> tuple[list[int], int]:
-    """``ids`` without those whose point set equals an earlier one's, and how many went.
-
-    Neighbouring clusters of one wall, and the many small clusters along the
-    ridge of a compact blob's sinusoid, often gather the very same points
-    (csail: 157 candidates a scan, 61 distinct sets). A repeat's line
-    hypothesis differs but nothing downstream uses it: the shared
-    postprocessing refits every group and drops repeated pieces
-    (:func:`probseg.postprocess._drop_duplicates`), so dropping them here
-    changes no segment and saves their bookkeeping.
-    """
-    seen: set[bytes] = set()
-    out = []
-    for g, members in zip(ids, sets):
-        key = members.tobytes()
-        if key not in seen:
-            seen.add(key)
-            out.append(g)
-    return out, len(ids) - len(out)
-
-
 def _finish(points: ScanPoints, members: list[np.ndarray], lines: list[Line],
             diagnostics: dict[str, Any]) -> Grouping:
     groups = [PointGroup(indices=np.sort(points.indices[m]), line=line) for m, line in zip(members, lines)]
@@ -921,7 +900,7 @@ class HoughNeighbour(_HoughCommon):
         beams apart.
     drop_repeats : bool
         Hand over each distinct point set once, with the line of the most
-        voted maximum that gathered it (:func:`_distinct_point_sets`). Not in
+        voted maximum that gathered it. Not in
         the thesis, which hands every candidate to the postprocessing; the
         default postprocessing drops the repeats anyway
         (``SegmentCriteria.drop_duplicates``), so the segments are the same,
@@ -958,7 +937,8 @@ class HoughNeighbour(_HoughCommon):
 
         Returns the number of points each maximum gathered, the (points,
         line) of the maxima with at least ``min_points`` of them (with
-        ``drop_repeats``, each point set once: :func:`_distinct_point_sets`),
+        ``drop_repeats``, each point set once, the first of equal ones:
+        :func:`~probseg.segmenters.base.first_distinct`),
         and how many repeats went. Compiled
         (:mod:`probseg.segmenters._hough_compiled`) or by
         :func:`_extract_many`: the numpy version runs for other gates, for
@@ -977,19 +957,27 @@ class HoughNeighbour(_HoughCommon):
                 *kernel_gate, _TLS_EPS)
             if status == _compiled.OK:
                 b = bounds[:len(cells) + 1].tolist()
-                n_found = [hi - lo for lo, hi in zip(b[:-1], b[1:])]
-                keep = [g for g, size in enumerate(n_found) if size >= self.min_points]
-                slices = [members[b[g]:b[g + 1]] for g in keep]
-                keep, duplicates = _distinct_point_sets(keep, slices) if self.drop_repeats else (keep, 0)
-                return n_found, _kernel_groups(members, bounds, params, refitted, keep, cell_cov), duplicates
+                point_sets = [members[lo:hi] for lo, hi in zip(b[:-1], b[1:])]
+                keep, duplicates = self._handed_over(point_sets)
+                # Lines and copies only for the groups handed over.
+                return ([p.size for p in point_sets], _kernel_groups(members, bounds, params, refitted, keep, cell_cov),
+                        duplicates)
         n_theta = grid.shape[1]
         voters = [np.flatnonzero(flat[:, j] == i * n_theta + j) for i, j in cells]
-        extracted = _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1, trusted)
-        n_found = [int(found.size) for found, _ in extracted]
-        keep = [g for g, size in enumerate(n_found) if size >= self.min_points]
-        keep, duplicates = (_distinct_point_sets(keep, [extracted[g][0] for g in keep]) if self.drop_repeats
-                            else (keep, 0))
-        return n_found, [extracted[g] for g in keep], duplicates
+        found = _extract_many(points, voters, grid, cells, gate, self.refits, self.max_invalids + 1, trusted)
+        keep, duplicates = self._handed_over([f for f, _ in found])
+        return [int(f.size) for f, _ in found], [found[g] for g in keep], duplicates
+
+    def _handed_over(self, point_sets: list[np.ndarray]) -> tuple[list[int], int]:
+        """The maxima whose point sets make groups (``min_points``; with ``drop_repeats`` the first of equal ones).
+
+        Also returns how many repeats went.
+        """
+        keep = [g for g, p in enumerate(point_sets) if p.size >= self.min_points]
+        if not self.drop_repeats:
+            return keep, 0
+        distinct = [keep[i] for i in first_distinct([point_sets[g] for g in keep])]
+        return distinct, len(keep) - len(distinct)
 
     def groups(self, points: ScanPoints, gate: Gate | None = None, rng: Any = None) -> Grouping:
         """Group the points around the local maxima of one accumulator.
