@@ -414,60 +414,148 @@ def test_compiled_em_passes_equal_the_numpy_passes(with_cov):
             np.testing.assert_allclose(a.history, b.history, rtol=1e-10, atol=1e-12)
 
 
-def test_phantom_run_lines_fit_each_piece_of_each_run():
-    """One TLS line per piece of consecutive unexplained points; short pieces and other runs apart."""
-    from probseg.segmenters.em import _phantom_run_lines
+def _labelling_score(logp, labels, switch_cost):
+    return logp[np.arange(labels.size), labels].sum() - switch_cost * np.count_nonzero(np.diff(labels))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_run_labels_is_the_most_likely_labelling(compiled):
+    """The Viterbi path scores as well as the best of all labellings, found by brute force."""
+    import itertools
+
+    from probseg import _compiled
+    from probseg.segmenters.em import run_labels
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n, J = int(rng.integers(1, 7)), int(rng.integers(1, 3))
+        P = rng.random((n, J + 1)) ** 3
+        P[rng.random(P.shape) < 0.2] = 0.0  # underflowed densities: ties at the floor
+        P[:, -1] += 1e-3
+        P /= P.sum(axis=1, keepdims=True)
+        E, Ep = P[:, :J], P[:, J]
+        cost = float(rng.choice([0.0, 0.5, 3.0, 50.0]))
+        if compiled:
+            labels = run_labels(E, Ep, cost)
+        else:
+            with _compiled.numpy_paths():
+                labels = run_labels(E, Ep, cost)
+        logp = np.log(np.maximum(P, np.finfo(float).tiny))
+        as_columns = np.where(labels < 0, J, labels)
+        best = max(_labelling_score(logp, np.array(c), cost) for c in itertools.product(range(J + 1), repeat=n))
+        assert _labelling_score(logp, as_columns, cost) == pytest.approx(best, rel=1e-12, abs=1e-9)
+        assert labels.dtype == np.intp and labels.min() >= -1 and labels.max() < J
+
+
+def test_run_labels_compiled_equals_numpy_and_zero_cost_is_per_point():
+    from probseg import _compiled
+    from probseg.segmenters.em import _point_labels, run_labels
+
+    rng = np.random.default_rng(5)
+    P = rng.random((300, 9)) ** 4
+    P[rng.random(P.shape) < 0.5] = 0.0
+    P[:, -1] += 1e-4
+    P /= P.sum(axis=1, keepdims=True)
+    E, Ep = P[:, :-1], P[:, -1]
+    for cost in (0.0, 1.0, 3.0, 10.0):
+        a = run_labels(E, Ep, cost)
+        with _compiled.numpy_paths():
+            b = run_labels(E, Ep, cost)
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(run_labels(E, Ep, 0.0), _point_labels(E, Ep))
+    assert run_labels(np.zeros((0, 3)), np.zeros(0), 3.0).shape == (0,)
+    # A higher cost never makes more changes of model.
+    changes = [np.count_nonzero(np.diff(run_labels(E, Ep, c))) for c in (0.0, 1.0, 3.0, 10.0)]
+    assert changes == sorted(changes, reverse=True) and changes[-1] < changes[0]
+
+
+def test_the_reading_by_runs_keeps_a_wall_whole_where_a_line_crosses_it():
+    """Per point, a line crossing a wall takes the wall's points near the crossing; by runs it takes none."""
+    from probseg.segmenters.em import _point_labels, _short_runs, run_labels
+
+    rng = np.random.default_rng(0)
+    x = np.linspace(0.0, 1.0, 12)
+    xy = np.column_stack((x, 3.0 + rng.normal(0.0, 0.015, x.size)))  # a 1 m wall of 12 points at y = 3
+    wall = (3.0, np.pi / 2)
+    t = np.pi / 2 + np.deg2rad(10.0)  # a neighbour's line, 10° to the wall, crossing it at (0.5, 3)
+    crossing = (0.5 * np.cos(t) + 3.0 * np.sin(t), t)
+    alpha = np.array([[np.cos(t), np.sin(t)] for _, t in (wall, crossing)])
+    beta = np.array([wall[0], crossing[0]])
+    E, Ep = em_expectations(xy, alpha, beta, 0.02**2, 8.1)
+    per_point = _point_labels(E, Ep)
+    assert np.count_nonzero(per_point == 1) >= 1  # the crossing line wins a point of the wall
+    assert np.count_nonzero(np.diff(per_point)) >= 2  # and cuts it in two
+    by_runs = run_labels(E, Ep, 3.0)
+    np.testing.assert_array_equal(by_runs, np.zeros(12, dtype=np.intp))
+    assert not _short_runs(by_runs, 5).any()
+    np.testing.assert_array_equal(_short_runs(np.array([0, 0, 1, 1, 1, 0, -1, -1]), 3),
+                                  [True, True, False, False, False, True, False, False])
+
+
+def _points_of(xy):
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    return ScanPoints.from_polar(r, np.arctan2(xy[:, 1], xy[:, 0]), SICK_LMS200.polar_covariances(r))
+
+
+def test_unexplained_lines_follow_the_walls_of_each_stretch():
+    """Unexplained stretches are cut at their corners (§5.2's split): one TLS line per wall piece."""
+    from probseg.gating import EuclideanGate
+    from probseg.segmenters.em import _split_pieces, _unexplained_lines
 
     rng = np.random.default_rng(3)
-    x = np.linspace(0.0, 3.0, 40)
-    xy = np.column_stack((x, 2.0 + 0.3 * x + rng.normal(0.0, 0.002, x.size)))  # y = 2 + 0.3 x
-
-    def as_points(xy):
-        r = np.hypot(xy[:, 0], xy[:, 1])
-        return ScanPoints.from_polar(r, np.arctan2(xy[:, 1], xy[:, 0]), SICK_LMS200.polar_covariances(r))
-
-    points = as_points(xy)
-    wall = points.xy
-    unexplained = np.zeros(40, dtype=bool)
-    unexplained[0:14] = True   # one run: pieces of 7 and 7
-    unexplained[20:24] = True  # a run of 4: below min_points
-    unexplained[30:39] = True  # a run of 9: a piece of 7 and one of 2 (skipped)
-    lines = _phantom_run_lines(points, unexplained, 5, 7)
-    assert lines.shape == (3, 2)
-    normal = np.array([-0.3, 1.0]) / np.hypot(0.3, 1.0)
-    for (rho, theta), piece in zip(lines, (slice(0, 7), slice(7, 14), slice(30, 37))):
-        n = np.array([np.cos(theta), np.sin(theta)])
-        assert abs(abs(n @ normal) - 1.0) < 1e-3  # the wall's direction, to noise over half a metre
-        # The total least squares line of its own points: through their mean, normal of the smallest eigenvalue.
-        own = wall[piece]
-        _, vectors = np.linalg.eigh(np.cov(own.T))
-        assert abs(abs(n @ vectors[:, 0]) - 1.0) < 1e-12
-        assert abs(own.mean(axis=0) @ n - rho) < 1e-12
-    # Points all at one spot define no line; nothing unexplained, no line.
-    assert _phantom_run_lines(as_points(np.ones((8, 2))), np.ones(8, dtype=bool), 5, 7).shape == (0, 2)
-    assert _phantom_run_lines(points, np.zeros(40, dtype=bool), 5, 7).shape == (0, 2)
+    a = np.column_stack((np.full(10, 2.0), np.linspace(-1.0, 0.0, 10)))   # x = 2
+    b = np.column_stack((np.linspace(2.0, 1.0, 10)[1:], np.zeros(9)))     # y = 0, on from the corner
+    c = np.column_stack((np.linspace(-1.0, 1.0, 20), np.full(20, 3.0)))   # y = 3, explained
+    xy = np.vstack((a, b, c)) + rng.normal(0.0, 0.002, (39, 2))
+    points = _points_of(xy)
+    gate = EuclideanGate(0.06)
+    free = np.zeros(39, dtype=bool)
+    free[:19] = True  # the corner a-b
+    free[25:29] = True  # a stretch of 4: below min_points
+    lo, hi = _split_pieces(points, free, gate, 5)
+    assert lo.size == 2 and lo[0] == 0 and hi[-1] == 18 and abs(int(hi[0]) - 9) <= 1 and lo[1] == hi[0]
+    lines = _unexplained_lines(points, free, gate, 5)
+    assert lines.shape == (2, 2)
+    for (rho, theta), (rho_true, theta_true) in zip(lines, ((2.0, 0.0), (0.0, np.pi / 2))):
+        line, truth = Line.from_params(rho, theta), Line.from_params(rho_true, theta_true)
+        assert abs(angle_difference(line.theta, truth.theta)) < np.deg2rad(2.0) or \
+            abs(angle_difference(line.theta, truth.theta + np.pi)) < np.deg2rad(2.0)
+        assert abs(abs(line.rho) - abs(truth.rho)) < 0.02
+    # Nothing unexplained, or all at one spot: no line.
+    assert _unexplained_lines(points, np.zeros(39, dtype=bool), gate, 5).shape == (0, 2)
+    assert _unexplained_lines(_points_of(np.ones((8, 2))), np.ones(8, dtype=bool), gate, 5).shape == (0, 2)
 
 
-@pytest.mark.parametrize("bad", [0, 1, 2.5, True, "7"])
-def test_seed_runs_must_be_an_integer_of_at_least_two(bad):
+@pytest.mark.parametrize("bad", [0, 1, 7, None, "yes"])
+def test_seed_runs_is_a_switch(bad):
     with pytest.raises(ConfigError, match="seed_runs"):
         EM(seed_runs=bad)
 
 
-def test_seed_runs_find_the_walls_the_random_lines_miss():
-    """On many-walled random polygons the run seeds find more walls than the thesis's random lines alone."""
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), True, "3"])
+def test_switch_cost_must_be_a_finite_number_of_at_least_zero(bad):
+    with pytest.raises(ConfigError, match="switch_cost"):
+        EM(switch_cost=bad)
+
+
+def test_run_seeds_and_the_reading_by_runs_find_the_walls_the_thesis_misses():
+    """On many-walled random polygons the defaults find far more walls than the thesis's EM, with fewer false segments."""
     from probseg.evaluate import truth_metrics
     from probseg.evaluate.datasets import simulated_frames
     from probseg.pipeline import segment
 
-    found = {None: 0, 7: 0}
+    thesis = dict(seed_runs=False, switch_cost=None, covered_share=0.8)
+    found, false, extracted = {"thesis": 0, "default": 0}, {"thesis": 0, "default": 0}, {"thesis": 0, "default": 0}
     walls = 0
     for frame in simulated_frames("random_polygons", 12, seed=8):
-        for runs in found:
-            result = segment(frame.scan, "em", rng=np.random.default_rng(0), seed_runs=runs)
+        for name, params in (("thesis", thesis), ("default", {})):
+            result = segment(frame.scan, "em", rng=np.random.default_rng(0), **params)
             m = truth_metrics(result.segments, frame.truth.segments, min_length=0.5, min_hits=10,
                               covariance_alpha=0.0027)
-            found[runs] += m.n_detected
+            found[name] += m.n_detected
+            false[name] += m.n_false
+            extracted[name] += m.n_extracted
         walls += m.n_truth
     assert walls > 50
-    assert found[7] > found[None] + 0.2 * walls, (found, walls)
+    assert found["default"] > found["thesis"] + 0.3 * walls, (found, walls)
+    assert false["default"] / extracted["default"] < false["thesis"] / extracted["thesis"], (false, extracted)

@@ -135,9 +135,7 @@ def test_the_fixed_tolerance_is_out_of_reach_for_a_perfect_grouping():
 #: They are strict xfails: once a segmenter meets the target the test reports
 #: XPASS as a failure, and its entry must be deleted here. The thresholds
 #: themselves are never lowered.
-KNOWN_BELOW_TARGET: set[tuple[str, str]] = {
-    ("random_polygons", "em-euclidean"),
-}
+KNOWN_BELOW_TARGET: set[tuple[str, str]] = set()
 
 
 def _acceptance_cases():

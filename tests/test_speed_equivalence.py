@@ -35,7 +35,10 @@ default then) and its run rule (``connected=False``, the thesis's consensus
 set, the default until session 5), Hough by Revoting's run rule
 (``connected=False``, likewise), EM's convergence threshold
 (``conv_diff=0.01``, §8.1, the default then) and unscaled phantom-mean test
-(``ep_mean_points=None``), and Split & Merge's two-line split test with a
+(``ep_mean_points=None``), EM's run seeds, reading by runs and share of
+covered lines (``seed_runs=False``, ``switch_cost=None``,
+``covered_share=0.8``, the defaults until session 8), and Split & Merge's
+two-line split test with a
 Mahalanobis gate (``two_line_test=False``, the chord test alone, as then),
 so the references still check that everything else gives what it gave
 before.
@@ -65,7 +68,8 @@ REFERENCE_PARAMS = {"split_merge": {"two_line_test": False},
                     "split_ransac": {"pair_window": None, "connected": False, "omega": 0.8},
                     "hough_revote": {"connected": False},
                     "hough_neighbour": {"vote_threshold": 10, "connectivity": 8, "drop_repeats": False},
-                    "em": {"conv_diff": 0.01, "ep_mean_points": None, "seed_runs": None}}
+                    "em": {"conv_diff": 0.01, "ep_mean_points": None, "seed_runs": False, "switch_cost": None,
+                           "covered_share": 0.8}}
 
 DATA = Path(__file__).resolve().parent / "data"
 SIM_REFERENCE = DATA / "speed_reference.npz"

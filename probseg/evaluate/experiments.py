@@ -402,13 +402,14 @@ ROBUSTNESS_METHODS = ("ransac", "hough_revote", "em")
 #: What a cloud without beam order needs: RANSAC's pairs from the whole set,
 #: every inlier counted instead of the run of beam-order neighbours
 #: (RANSAC's and Hough by Revoting's ``connected``), and EM's new lines from
-#: random pairs only, not from runs of unexplained points (``seed_runs``),
-#: as in the thesis.
+#: random pairs only, not from stretches of unexplained points (``seed_runs``),
+#: with each point read on its own, not by runs (``switch_cost``), as in the
+#: thesis.
 _UNORDERED_PARAMS = {
     "ransac": {"pair_window": None, "connected": False},
     "split_ransac": {"pair_window": None, "connected": False},
     "hough_revote": {"connected": False},
-    "em": {"seed_runs": None},
+    "em": {"seed_runs": False, "switch_cost": None},
 }
 
 
@@ -473,7 +474,7 @@ def robustness(
     ``n_points`` points in a 1 m² square, of which ``inlier_rate`` lie on a
     1 m segment; only the unordered-capable methods run (RANSAC, Hough, EM),
     RANSAC with ``pair_window=None``, RANSAC and Hough with
-    ``connected=False`` and EM with ``seed_runs=None``, since a cloud has no
+    ``connected=False`` and EM with ``seed_runs=False, switch_cost=None``, since a cloud has no
     beam order.
     A seed *detects* the line when a group's TLS line lies within 0.05 m and
     2° of the truth and holds at least half the line's points. Fragmentation

@@ -203,5 +203,39 @@ def fit(x, y, parts, has_cov, alpha0, beta0, sigma, m2, floor2, z_max, conv_diff
     return alpha, beta, ids, n_pass, converged, dropped_zero, dropped_equal, history[: n_pass + 1].copy(), E, Ep
 
 
+@njit
+def run_labels(logp, switch_cost):
+    # em.run_labels: the Viterbi path over scan order, the phantom as column J.
+    n, K = logp.shape
+    labels = np.empty(n, dtype=np.intp)
+    if n == 0:
+        return labels
+    back = np.empty((n, K), dtype=np.intp)
+    score = logp[0].copy()
+    new = np.empty(K)
+    for i in range(1, n):
+        b = 0
+        for k in range(1, K):
+            if score[k] > score[b]:
+                b = k
+        switched = score[b] - switch_cost
+        for k in range(K):
+            if score[k] >= switched:
+                back[i, k] = k
+                new[k] = score[k] + logp[i, k]
+            else:
+                back[i, k] = b
+                new[k] = switched + logp[i, k]
+        score[:] = new
+    last = 0
+    for k in range(1, K):
+        if score[k] > score[last]:
+            last = k
+    labels[n - 1] = last
+    for i in range(n - 1, 0, -1):
+        labels[i - 1] = back[i, labels[i]]
+    return labels
+
+
 #: The kernels by name, as :func:`probseg._compiled.kernels` hands them out.
-KERNELS = {"fit": fit}
+KERNELS = {"fit": fit, "run_labels": run_labels}

@@ -543,32 +543,135 @@ def _random_lines(xy: np.ndarray, k: int, rng: np.random.Generator, seeds: np.nd
     return np.column_stack((rho, theta))
 
 
-def _phantom_run_lines(points: ScanPoints, unexplained: np.ndarray, min_points: int, piece: int) -> np.ndarray:
-    """The TLS line of each piece of a run of unexplained points, as (k, 2) ``(rho, theta)``.
+def run_labels(E: np.ndarray, Ep: np.ndarray, switch_cost: float) -> np.ndarray:
+    r"""Each point's model in the most likely labelling of the scan: the reading by runs.
 
-    A run is a stretch of consecutive positions (scan order) whose most
-    likely model is the phantom; it is cut into pieces of ``piece`` points
-    from its start, and the pieces of at least ``min_points`` points (not
-    all at one spot) each give a line: eq. 76's total least squares, the
-    M-step's eigenproblem (eqs. 65-75) with unit weights
+    The thesis's ``generatePointgroups`` gives every point its most likely
+    model on its own. In a scan, consecutive points mostly lie on the same
+    wall, so the labelling here is the most likely sequence of models
+    ``c_1 .. c_N`` along the scan order (a hidden Markov chain, solved by the
+    Viterbi recursion), where a change of model between consecutive points
+    costs ``switch_cost`` nats:
+
+    .. math::
+
+        \max_{c} \sum_i \log E[c_{i c_i}] - \lambda \, |\{i : c_i \ne c_{i-1}\}|.
+
+    ``log E`` differs from the log-likelihood ``log p(z_i | Theta_j)`` by the
+    denominator of eq. 63, the same for every model of a point, so the
+    responsibilities serve as emission scores. A point that two lines
+    explain about equally (where two lines cross, or along a short wall that
+    lies within a few sigma of a neighbour's line) goes with its
+    neighbours instead of to whichever line is a hair closer; a point far
+    off its neighbours' line still changes model whenever its evidence
+    outweighs the two changes, ``2 * switch_cost``.
+
+    Parameters
+    ----------
+    E : ndarray, shape (N, J)
+        Responsibilities of the lines (:func:`em_expectations`), points in
+        scan order.
+    Ep : ndarray, shape (N,)
+        The phantom's.
+    switch_cost : float
+        Nats per change of model (>= 0; 0 gives each point its most likely
+        model).
+
+    Returns
+    -------
+    ndarray of intp, shape (N,)
+        Line index per point, -1 for the phantom. Ties go to the earlier
+        line, and a point stays with its predecessor's model on a tie.
+    """
+    n = E.shape[0]
+    with np.errstate(divide="ignore"):
+        logp = np.log(np.maximum(np.column_stack((E, Ep)), _TINY))
+    kernels = _compiled.kernels("em")
+    if kernels is not None:
+        labels = kernels["run_labels"](np.ascontiguousarray(logp), float(switch_cost))
+    else:
+        labels = np.empty(n, dtype=np.intp)
+        if n:
+            K = logp.shape[1]
+            stay = np.arange(K)
+            back = np.empty((n, K), dtype=np.intp)
+            score = logp[0].copy()
+            for i in range(1, n):
+                b = int(np.argmax(score))
+                switched = score[b] - switch_cost
+                kept = score >= switched
+                back[i] = np.where(kept, stay, b)
+                score = np.where(kept, score, switched) + logp[i]
+            labels[-1] = int(np.argmax(score))
+            for i in range(n - 1, 0, -1):
+                labels[i - 1] = back[i, labels[i]]
+    J = E.shape[1]
+    return np.where(labels == J, -1, labels)
+
+
+def _point_labels(E: np.ndarray, Ep: np.ndarray) -> np.ndarray:
+    """Each point's most likely model on its own (the thesis), -1 for the phantom (also on a tie)."""
+    if E.shape[1] == 0:
+        return np.full(E.shape[0], -1, dtype=np.intp)
+    best = np.argmax(E, axis=1)
+    return np.where(E[np.arange(E.shape[0]), best] > Ep, best, -1)
+
+
+def _short_runs(labels: np.ndarray, min_points: int) -> np.ndarray:
+    """Mask of the points in runs of one line label (consecutive positions) shorter than ``min_points``."""
+    n = labels.size
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    lengths = np.diff(np.r_[starts, n])
+    return np.repeat(lengths < min_points, lengths) & (labels >= 0)
+
+
+def _split_pieces(points: ScanPoints, free: np.ndarray, gate: Gate, min_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pieces of the stretches of ``free`` points, cut where the gate splits them (§5.2).
+
+    A stretch is a run of consecutive positions in ``free`` of at least
+    ``min_points`` points; :func:`probseg.segmenters.split_merge.split_intervals`
+    splits it at the point farthest from the chord while the gate rejects a
+    point, and each piece between two vertices (both included) of at least
+    ``min_points`` points, not all at one spot, is returned as its first and
+    last position.
+    """
+    from .split_merge import split_intervals
+
+    edge = np.diff(np.r_[0, free.astype(np.int8), 0])
+    first, last = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+    long = last - first + 1 >= min_points
+    first, last = first[long], last[long]
+    if not first.size:
+        return first, last
+    vertices = np.sort(np.concatenate((first, last, split_intervals(points, gate, first, last))))
+    stretch = np.searchsorted(first, vertices, side="right") - 1
+    same = stretch[1:] == stretch[:-1]  # consecutive vertices of one stretch bound a piece
+    lo, hi = vertices[:-1][same], vertices[1:][same]
+    xy = points.xy
+    moved = np.zeros(xy.shape[0], dtype=np.intp)
+    np.cumsum((xy[1:, 0] != xy[:-1, 0]) | (xy[1:, 1] != xy[:-1, 1]), out=moved[1:])
+    keep = (hi - lo + 1 >= min_points) & (moved[hi] > moved[lo])
+    return lo[keep], hi[keep]
+
+
+def _unexplained_lines(points: ScanPoints, free: np.ndarray, gate: Gate, min_points: int) -> np.ndarray:
+    """The TLS line of each piece of the stretches of unexplained points, as (k, 2) ``(rho, theta)``.
+
+    The pieces are :func:`_split_pieces`'; each line is eq. 76's total least
+    squares, the M-step's eigenproblem (eqs. 65-75) with unit weights
     (:func:`probseg.postprocess._tls_lines`).
     """
     from ..postprocess import _tls_lines  # the batched TLS of §6.2, without covariances
 
-    pos = np.flatnonzero(unexplained)
-    if pos.size < min_points:
+    lo, hi = _split_pieces(points, free, gate, min_points)
+    if not lo.size:
         return np.zeros((0, 2))
-    run_id = np.concatenate(([0], np.cumsum(np.diff(pos) > 1)))
-    # The place of each point in its run, then its piece: pieces never span two runs.
-    starts = np.flatnonzero(np.r_[True, run_id[1:] != run_id[:-1]])
-    place = np.arange(pos.size) - np.repeat(starts, np.diff(np.r_[starts, pos.size]))
-    piece_id = np.concatenate(([0], np.cumsum((run_id[1:] != run_id[:-1]) | (place[1:] % piece == 0))))
-    keep = np.bincount(piece_id)[piece_id] >= min_points
-    pos, piece_id = pos[keep], piece_id[keep]
-    if not pos.size:
-        return np.zeros((0, 2))
-    sizes = np.unique(piece_id, return_counts=True)[1]
-    rho, theta = _tls_lines(points, pos, np.concatenate(([0], np.cumsum(sizes))))
+    sizes = hi - lo + 1
+    bounds = np.concatenate(([0], np.cumsum(sizes)))
+    flat = np.arange(int(bounds[-1])) - np.repeat(bounds[:-1] - lo, sizes)
+    rho, theta = _tls_lines(points, flat, bounds)
     lines = np.column_stack((rho, theta))
     return lines[np.isfinite(rho)]
 
@@ -637,25 +740,34 @@ class EM:
         explain. ``False`` draws from all points (the thesis). The thesis
         rejects a *systematic* search for new lines as too slow (§5.5);
         this costs nothing, since the phantom expectations are at hand.
-    seed_runs : int, optional
-        After each convergence, also add one line per piece of ``seed_runs``
-        consecutive unexplained points (a run of points whose most likely
-        model is the phantom, cut into pieces from its start; pieces below
-        ``min_points`` skipped): the piece's TLS line
-        (:func:`_phantom_run_lines`). Not in the thesis, whose fixed
-        ``num_new_lines`` random lines leave a scan of many short walls
-        mostly unexplained when §8.1's 20 iterations run out: on the random
-        polygons (3 to 60 edges) EM stopped after about 5 convergences with
-        11.6 segments a scan for 14.1 walls of 10 or more hits. Measured
-        (issue #4 acceptance, TP / FP, Euclidean gate), ``None`` → 7: random
-        polygons 0.461 / 0.133 → 0.882 / 0.101, laboratory TP 0.992 →
-        1.000, office FP 0.020 → 0.015; pieces of 5 gave 0.868 / 0.087, of 10
-        0.860 / 0.120, whole runs 0.600 / 0.125 (a run over a corner seeds
-        one line for two walls). On the first 60 scans of aces / csail /
-        intel / freiburg-079 the ray coverage 0.403 / 0.678 / 0.644 / 0.559 →
-        0.407 / 0.697 / 0.652 / 0.592, the ray RMSE 0.095 / 0.712 / 0.041 /
-        0.155 → 0.074 / 0.711 / 0.038 / 0.134 m; 4.5 → 5.1 ms a csail scan.
-        ``None`` adds the random lines only.
+    seed_runs : bool
+        After each convergence, also add the TLS line of every piece of the
+        stretches of unexplained points (:func:`_unexplained_lines`): points
+        the model reading gives to the phantom or to a line in a run of fewer
+        than ``min_points`` points, in stretches of consecutive positions cut
+        where the gate splits them (§5.2's split at the point farthest from
+        the chord). Not in the thesis, whose fixed ``num_new_lines`` random
+        lines leave a scan of many short walls mostly unexplained when
+        §8.1's 20 iterations run out. ``False`` adds the random lines only
+        (the thesis). See ``switch_cost`` for the figures.
+    switch_cost : float, optional
+        The reading by runs (:func:`run_labels`): a point's model is read
+        from the most likely labelling of the whole scan in beam order, where
+        a change of model between consecutive points costs ``switch_cost``
+        nats (3: a change about every 20 points, ``e^-3 = 0.05``), and a run
+        of one line shorter than ``min_points`` is given to no line. It is
+        the reading of the final groups and of the unexplained points at
+        each convergence. ``None`` is the thesis's ``generatePointgroups``:
+        each point to its most likely line on its own, when that line's
+        responsibility is at least ``min_responsibility``. Not in the thesis:
+        with tens of lines in the model every line crosses many walls, and
+        the points of a short wall near a crossing went one by one to the
+        lines that pass within a few sigma of them, in pieces too small to
+        keep. Measured (issue #4 acceptance, TP / FP, Euclidean gate; the
+        full table is in docs/segmenters-hough-em.md): random polygons
+        0.882 / 0.101 with pieces of 7 unexplained points as seeds and the
+        per-point reading, 0.935 / 0.069 with both changes and
+        ``covered_share`` = 1.
     max_iterations : int
         Max. Iterations (§8.1: 20). Checked at convergences only.
     max_convergences : int
@@ -692,8 +804,9 @@ class EM:
         Point-line distance of the default Euclidean gate for the final
         groups, m; ``None`` means ``3 * sigma``.
     min_responsibility : float
-        A point joins its most likely line only when that line's
-        responsibility is at least this (and more than the phantom's).
+        With ``switch_cost=None``: a point joins its most likely line only
+        when that line's responsibility is at least this (and more than the
+        phantom's).
     iteration_cap : int
         Hard limit on E/M passes in total.
     covered_share : float
@@ -701,7 +814,12 @@ class EM:
         of its points for other lines (competing lines, Fig. 19); EM
         then goes on without counting the convergence. Not in the thesis,
         whose parameter test (EQU_DIFF) misses two lines that split a short
-        wall at slightly different angles.
+        wall at slightly different angles. The default 1 drops only a line
+        all of whose points another line explains: the reading by runs gives
+        a wall that two competing lines share to one of them, and a lower
+        share dropped the line of a short wall whose points lie within the
+        gate of a crossing line (0.8, the default before the reading by runs:
+        random polygons 0.920 / 0.077 against 0.935 / 0.069).
     sigma_floor : bool
         With a MahalanobisGate: while EM searches (all stages with model
         management), ``sigma`` is a floor under the per-point standard
@@ -728,7 +846,8 @@ class EM:
     num_new_lines: int = 3
     pair_span: int | None = 5
     seed_from_phantom: bool = True
-    seed_runs: int | None = 7
+    seed_runs: bool = True
+    switch_cost: float | None = 3.0
     max_iterations: int = 20
     max_convergences: int = 10
     conv_diff: float = 0.025
@@ -742,7 +861,7 @@ class EM:
     min_responsibility: float = 0.5
     iteration_cap: int = 200
     sigma_floor: bool = True
-    covered_share: float = 0.8
+    covered_share: float = 1.0
 
     name: ClassVar[str] = "em"
     filters_outliers: ClassVar[bool] = True
@@ -770,9 +889,12 @@ class EM:
             raise ConfigError(f"EM.ep_mean_points must be None or an integer >= 1, got {self.ep_mean_points!r}")
         if self.pair_span is not None and (int(self.pair_span) != self.pair_span or self.pair_span < 1):
             raise ConfigError(f"EM.pair_span must be None or an integer >= 1, got {self.pair_span!r}")
-        if self.seed_runs is not None and (isinstance(self.seed_runs, bool) or int(self.seed_runs) != self.seed_runs
-                                           or self.seed_runs < 2):
-            raise ConfigError(f"EM.seed_runs must be None or an integer >= 2, got {self.seed_runs!r}")
+        if not isinstance(self.seed_runs, (bool, np.bool_)):
+            raise ConfigError(f"EM.seed_runs must be True or False, got {self.seed_runs!r}")
+        if self.switch_cost is not None and (isinstance(self.switch_cost, bool)
+                                             or not isinstance(self.switch_cost, (int, float, np.number))
+                                             or not (np.isfinite(self.switch_cost) and self.switch_cost >= 0)):
+            raise ConfigError(f"EM.switch_cost must be None or a finite number >= 0, got {self.switch_cost!r}")
         if not (0.0 < self.covered_share <= 1.0):
             raise ConfigError(f"EM.covered_share must be in (0, 1], got {self.covered_share!r}")
         if not (0.0 <= self.min_responsibility <= 1.0):
@@ -798,6 +920,12 @@ class EM:
     def default_gate(self) -> EuclideanGate:
         """``EuclideanGate(max_distance or 3 * sigma)``."""
         return EuclideanGate(self.max_distance if self.max_distance is not None else 3.0 * self.sigma)
+
+    def _labels(self, E: np.ndarray, Ep: np.ndarray) -> np.ndarray:
+        """Each point's model as this EM reads it (:attr:`switch_cost`), -1 for the phantom."""
+        if self.switch_cost is None or E.shape[1] == 0:
+            return _point_labels(E, Ep)
+        return run_labels(E, Ep, self.switch_cost)
 
     def _initial_model(self, xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.init_lines is not None:
@@ -825,8 +953,10 @@ class EM:
             ``dropped_equal``, ``dropped_covered``, ``dropped_min_voted``, ``lines`` (final
             ``(rho, theta)``, normal form), ``responsibilities`` (N, J),
             ``phantom`` (N,), ``discarded_groups`` (lines with too few
-            points), ``phantom_points`` (points whose most likely model is
-            the phantom), ``rejected_points`` (by responsibility or gate),
+            points), ``phantom_points`` (points the reading gives to the
+            phantom), ``short_run_points`` (points the reading by runs gives
+            to a line in a run shorter than ``min_points``, left out; 0 with
+            ``switch_cost=None``), ``rejected_points`` (by responsibility or gate),
             ``unassigned`` (beam indices in no group) and ``n_unassigned``.
         """
         gate = self.default_gate() if gate is None else gate
@@ -903,8 +1033,10 @@ class EM:
                 unexplained = Ep >= (E.max(axis=1) if beta.size else 0.0)
                 seeds = np.flatnonzero(unexplained) if self.seed_from_phantom else None
                 new = _random_lines(xy, self.num_new_lines, rng, seeds, self.pair_span)
-                if self.seed_runs is not None:
-                    runs = _phantom_run_lines(points, unexplained, self.min_points, self.seed_runs)
+                if self.seed_runs:
+                    labels = self._labels(E, Ep)
+                    free = (labels < 0) | _short_runs(labels, self.min_points)
+                    runs = _unexplained_lines(points, free, gate, self.min_points)
                     diag["run_lines_added"] += int(runs.shape[0])
                     new = np.concatenate((runs, new))
                 diag["lines_added"] += int(new.shape[0])
@@ -927,7 +1059,7 @@ class EM:
 
     def _read_groups(self, points: ScanPoints, model: np.ndarray, gate: Gate, cov: np.ndarray | None,
                      model_sigma: float, z_max: float, diag: dict[str, Any]) -> Grouping:
-        """generatePointgroups: each point to its most likely line, if accepted."""
+        """generatePointgroups: each point to its line in the reading (:attr:`switch_cost`), if the gate accepts it."""
         xy = points.xy
         n = len(points)
         alpha, beta = _as_model(model)
@@ -938,8 +1070,11 @@ class EM:
         diag["responsibilities"] = E
         diag["phantom"] = Ep
         assigned = np.full(n, -1)
-        phantom_points = rejected = 0
-        if beta.size and n:
+        phantom_points = rejected = short_run_points = 0
+        if beta.size and n and self.switch_cost is not None:
+            assigned = run_labels(E, Ep, self.switch_cost)
+            phantom_points = int(np.count_nonzero(assigned < 0))
+        elif beta.size and n:
             best = np.argmax(E, axis=1)
             e_best = E[np.arange(n), best]
             wins = e_best > Ep
@@ -949,37 +1084,43 @@ class EM:
             rejected = int((wins & ~ok).sum())
         else:
             phantom_points = n
+        line_covs: list[np.ndarray | None] = [None] * beta.size
+        for j in range(beta.size):
+            members = np.flatnonzero(assigned == j)
+            if not members.size:
+                continue
+            if gate.needs_variance:
+                line_covs[j] = _line_information_cov(xy[members], points.cov[members], E[members, j],
+                                                     float(beta[j]), float(theta[j]), model_sigma)
+                d, var = point_line_residual_variance(xy[members], points.cov[members], float(beta[j]),
+                                                      float(theta[j]), line_covs[j])
+                ok = np.asarray(gate.accept(d, var), dtype=bool)
+            else:
+                d = xy[members] @ alpha[j] - beta[j]
+                ok = np.asarray(gate.accept(d, ranges=points.ranges[members]), dtype=bool)
+            rejected += int((~ok).sum())
+            assigned[members[~ok]] = -1
+        if self.switch_cost is not None:
+            # After the gate, whose rejections end runs: a run this short
+            # is no wall's, and drop_small would only lose it later.
+            short = _short_runs(assigned, self.min_points)
+            short_run_points = int(np.count_nonzero(short))
+            assigned[short] = -1
         groups: list[PointGroup] = []
         discarded = 0
         for j in range(beta.size):
             members = np.flatnonzero(assigned == j)
-            if members.size:
-                rho_j, theta_j = float(beta[j]), float(theta[j])
-                line_cov = None
-                if gate.needs_variance:
-                    line_cov = _line_information_cov(xy[members], points.cov[members], E[members, j],
-                                                     rho_j, theta_j, model_sigma)
-                    d, var = point_line_residual_variance(xy[members], points.cov[members], rho_j, theta_j, line_cov)
-                    ok = np.asarray(gate.accept(d, var), dtype=bool)
-                else:
-                    d = xy[members] @ alpha[j] - beta[j]
-                    ok = np.asarray(gate.accept(d, ranges=points.ranges[members]), dtype=bool)
-                rejected += int((~ok).sum())
-                assigned[members[~ok]] = -1
-                members = members[ok]
-            if members.size < self.min_points:
+            if members.size < self.min_points or np.all(xy[members] == xy[members[:1]]):
+                # too few points, or all at one spot: no line
                 discarded += 1
                 assigned[members] = -1
                 continue
-            if np.all(xy[members] == xy[members[:1]]):
-                discarded += 1  # all at one spot: no line
-                assigned[members] = -1
-                continue
             groups.append(PointGroup(indices=np.sort(points.indices[members]),
-                                     line=Line.from_params(rho_j, theta_j, line_cov)))
+                                     line=Line.from_params(float(beta[j]), float(theta[j]), line_covs[j])))
         groups.sort(key=lambda g: int(g.indices[0]))
         diag["discarded_groups"] = discarded
         diag["phantom_points"] = phantom_points
+        diag["short_run_points"] = short_run_points
         diag["rejected_points"] = rejected
         diag["unassigned"] = np.asarray(points.indices[assigned < 0])
         diag["n_unassigned"] = int((assigned < 0).sum())
