@@ -10,6 +10,11 @@ reductions and its exp with its own vectorised code, so results agree to
 about 1e-15 relative rather than bit for bit; ``tests/test_em.py`` compares the
 two, and the speed references compare whole pipelines.
 
+``run_labels`` is :func:`probseg.segmenters.em.run_labels`' Viterbi
+recursion over the scan's points, on the log-responsibilities numpy computes,
+with the same comparisons and the same ties: the labelling is the numpy
+path's exactly.
+
 Loading and switching off: :mod:`probseg._compiled`.
 """
 

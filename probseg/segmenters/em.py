@@ -60,11 +60,19 @@ Model management (§5.5): a line whose responsibilities have all underflowed
 to zero is a *zero vector* (its :math:`A_j` is the zero matrix) and is dropped
 after every pass; of two lines closer than ``equ_diff`` / ``equ_angle`` the
 one with less support is dropped after every pass; after each convergence a
-line most of whose points the gate accepts for other lines is dropped
-(the competing lines of Fig. 19, which the parameter test misses when a short
-segment leaves their angles far apart), then the lines that are the most
-likely model of fewer than ``min_points`` points, and ``num_new_lines``
-lines through two random points are added.
+line whose points (``covered_share`` of them: all, by default) the gate
+accepts for other lines is dropped (the competing lines of Fig. 19, which
+the parameter test misses when a short segment leaves their angles far
+apart), then the lines that are the most likely model of fewer than
+``min_points`` points, and ``num_new_lines`` lines through two random points
+are added, with (``seed_runs``) the TLS line of each piece of the stretches
+of points the model leaves unexplained.
+
+Reading the model (``generatePointgroups``): by default not point by point
+but as the most likely labelling of the scan in beam order, where a change
+of model between consecutive points costs ``switch_cost`` nats
+(:func:`run_labels`, a Viterbi path); a run of one line shorter than
+``min_points`` belongs to no group.
 
 Exit (§5.5 pseudo-code, §7.5). The pseudo-code breaks when
 ``Ep_mean < MIN_EP_MEAN OR num_Ep_max < MIN_EP_NUM_MAX OR em_cnt <
@@ -78,9 +86,10 @@ passes or ``max_convergences`` convergences have been made. As §7.5 says,
 EM only stops at a convergence, so it may run past ``max_iterations``;
 ``iteration_cap`` is a hard limit on passes for a model that never converges.
 
-The E/M passes of :func:`em_fit` run compiled
-(:mod:`probseg.segmenters._em_compiled`), agreeing with the numpy passes to
-about 1e-15 per pass.
+The E/M passes of :func:`em_fit` and the Viterbi recursion of
+:func:`run_labels` run compiled (:mod:`probseg.segmenters._em_compiled`),
+the passes agreeing with the numpy ones to about 1e-15 per pass, the
+labelling exactly.
 """
 
 from __future__ import annotations
@@ -98,7 +107,7 @@ from ..gaussian import ScanPoints, point_line_residual_variance
 from ..geometry import Line
 from .base import Grouping, PointGroup, as_generator
 
-__all__ = ["EM", "EMFit", "em_fit", "em_expectations", "grid_lines", "INITS"]
+__all__ = ["EM", "EMFit", "em_fit", "em_expectations", "grid_lines", "run_labels", "INITS"]
 
 #: Model initialisations (§7.5, Table 5).
 INITS = ("random", "grid_big", "grid_medium", "grid_small")
