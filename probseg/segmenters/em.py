@@ -776,7 +776,9 @@ class EM:
         full table is in docs/segmenters-hough-em.md): random polygons
         0.882 / 0.101 with pieces of 7 unexplained points as seeds and the
         per-point reading, 0.935 / 0.069 with both changes and
-        ``covered_share`` = 1.
+        ``covered_share`` = 1. It reads the points as a scan, in beam
+        order (as :class:`~probseg.gaussian.ScanPoints` of a scan are); a
+        cloud without beam order wants ``None``, and ``seed_runs=False``.
     max_iterations : int
         Max. Iterations (§8.1: 20). Checked at convergences only.
     max_convergences : int
