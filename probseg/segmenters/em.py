@@ -646,7 +646,7 @@ def _split_pieces(points: ScanPoints, free: np.ndarray, gate: Gate, min_points: 
     ``min_points`` points, not all at one spot, is returned as its first and
     last position.
     """
-    from .split_merge import split_intervals
+    from .split_merge import _position_changes, split_intervals
 
     edge = np.diff(np.r_[0, free.astype(np.int8), 0])
     first, last = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
@@ -658,9 +658,7 @@ def _split_pieces(points: ScanPoints, free: np.ndarray, gate: Gate, min_points: 
     stretch = np.searchsorted(first, vertices, side="right") - 1
     same = stretch[1:] == stretch[:-1]  # consecutive vertices of one stretch bound a piece
     lo, hi = vertices[:-1][same], vertices[1:][same]
-    xy = points.xy
-    moved = np.zeros(xy.shape[0], dtype=np.intp)
-    np.cumsum((xy[1:, 0] != xy[:-1, 0]) | (xy[1:, 1] != xy[:-1, 1]), out=moved[1:])
+    moved = _position_changes(points.xy)
     keep = (hi - lo + 1 >= min_points) & (moved[hi] > moved[lo])
     return lo[keep], hi[keep]
 

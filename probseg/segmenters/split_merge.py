@@ -53,6 +53,17 @@ _COINCIDENT = 64.0 * np.finfo(float).eps
 _ZERO_RESIDUAL = 1e-12
 
 
+def _position_changes(xy: np.ndarray) -> np.ndarray:
+    """``c[i]``: how many times the point changes between positions 0 and ``i``.
+
+    ``c[b] - c[a]`` is 0 exactly when the points ``a .. b`` all lie at one
+    spot, which defines no line.
+    """
+    moved = np.zeros(xy.shape[0], dtype=np.intp)
+    np.cumsum((xy[1:, 0] != xy[:-1, 0]) | (xy[1:, 1] != xy[:-1, 1]), out=moved[1:])
+    return moved
+
+
 def _two_point_line(
     xa: float, ya: float, xb: float, yb: float, Sa: np.ndarray, Sb: np.ndarray
 ) -> tuple[float, float, tuple[float, float, float, float]]:
@@ -854,9 +865,7 @@ class SplitMerge:
         reasons: list[str] = []
         if V.size >= 2:
             a, b = V[:-1], V[1:]
-            x, y = points.xy[:, 0], points.xy[:, 1]
-            moved = np.zeros(x.size, dtype=np.intp)
-            np.cumsum((x[1:] != x[:-1]) | (y[1:] != y[:-1]), out=moved[1:])
+            moved = _position_changes(points.xy)
             spread = (moved[b] - moved[a]).tolist()  # > 0 unless all the segment's points coincide
             count = (b - a + 1).tolist()
             for s, (first, last) in enumerate(zip(a.tolist(), b.tolist())):
